@@ -1,0 +1,51 @@
+"""The paper's reference trajectories P_d(t), ψ_d(t) in NED (Section 5).
+
+Case study 2 is Eq. (56): a 20 m square in the vertical x–z plane flown at 0.5 m/s. Case study 1's Eq. (55) is
+missing from the seed; quadsil defines it as the horizontal twin of Eq. (56): the same square in the x–y plane at
+constant altitude. The paper's z is altitude-up; it is converted to NED here, where it enters.
+"""
+
+import numpy as np
+
+CASE_DURATION_S = 160.0
+LEG_S = 40.0
+
+
+def interval(t: float, a: float, b: float) -> float:
+    """F(x, a, b) = (sign(x − a) − sign(x − b)) / 2, the paper's interval function (after Eq. 55)."""
+    return (np.sign(t - a) - np.sign(t - b)) / 2.0
+
+
+def square_profile(t_s: float, side_m: float = 20.0, speed_m_s: float = 0.5) -> tuple[float, float]:
+    """Eq. (56)'s two in-plane coordinates (a, b) of the square, generalised to any side and speed.
+
+    With side 20 m and 0.5 m/s this is exactly Eq. (56): a = x_d, b = z_d (altitude-up).
+    """
+    leg = side_m / speed_m_s
+    v = speed_m_s
+    a = v * t_s * interval(t_s, 0, leg) + side_m * interval(t_s, leg, 2 * leg) + (
+        3 * side_m - v * t_s
+    ) * interval(t_s, 2 * leg, 3 * leg)
+    b = (v * t_s - side_m) * interval(t_s, leg, 2 * leg) + side_m * interval(t_s, 2 * leg, 3 * leg) + (
+        4 * side_m - v * t_s
+    ) * interval(t_s, 3 * leg, 4 * leg)
+    return float(a), float(b)
+
+
+def case2_ned(t_s: float) -> tuple[np.ndarray, float]:
+    """Eq. (56): vertical square, x forward 20 m then up 20 m then back then down; ψ_d = 0."""
+    x, z_up = square_profile(t_s)
+    return np.array([x, 0.0, -z_up]), 0.0
+
+
+def case1_ned(t_s: float) -> tuple[np.ndarray, float]:
+    """Case study 1 as quadsil defines it: Eq. (56)'s square laid in the horizontal x–y plane; ψ_d = 0."""
+    x, y = square_profile(t_s)
+    return np.array([x, y, 0.0]), 0.0
+
+
+def hover_ned(t_s: float) -> tuple[np.ndarray, float]:  # noqa: ARG001
+    return np.zeros(3), 0.0
+
+
+TRAJECTORIES = {"case1": case1_ned, "case2": case2_ned, "hover": hover_ned}
