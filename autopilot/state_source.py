@@ -1,0 +1,34 @@
+"""The autopilot's state source: ground truth from the simulator's ODOMETRY message (the documented default).
+
+One function turns the message's float32 fields into the controllers' :class:`Measurement`. The offline closed loop
+calls the same function on the plant state rounded to float32, so that a SIL flight and an in-process flight of the
+same seed see bit-identical measurements.
+"""
+
+import math
+
+import numpy as np
+
+from autopilot.control.types import Measurement
+
+
+def euler_from_quat_wxyz(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """ZYX Euler angles (φ, θ, ψ) of a body FRD → NED quaternion (the paper's Θ for R of Eq. 3)."""
+    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = 2.0 * (w * y - z * x)
+    theta = math.asin(max(-1.0, min(1.0, s)))
+    psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return phi, theta, psi
+
+
+def measurement_from_odometry(pos_ned_m, vel_ned_m_s, q_wxyz, rates_frd_rad_s) -> Measurement:
+    """Measurement from ODOMETRY fields (frame LOCAL_NED, child BODY_FRD, velocity expressed in NED)."""
+    q = [float(v) for v in q_wxyz]
+    n = math.sqrt(sum(v * v for v in q))
+    q = [v / n for v in q]
+    return Measurement(
+        np.array(pos_ned_m, dtype=np.float64),
+        np.array(vel_ned_m_s, dtype=np.float64),
+        np.array(euler_from_quat_wxyz(*q), dtype=np.float64),
+        np.array(rates_frd_rad_s, dtype=np.float64),
+    )

@@ -1,0 +1,40 @@
+"""Tracking metrics, computed the same way for offline runs, SIL flights and recordings."""
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TrackingMetrics:
+    rms_pos_err_m: float  # RMS over time of |P − P_d|
+    max_pos_err_m: float
+    rms_att_err_deg: float  # RMS over time of |Θ − Θ_d| (roll, pitch, yaw wrapped)
+    rms_torque_nm: float  # RMS of |τ| commanded (control effort, attitude loop)
+    energy_j: float  # electrical energy drawn by the four motors (control effort, whole vehicle)
+    samples: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def wrap_pi(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def tracking_metrics(p_ned_m, p_d_ned_m, euler_rad, euler_d_rad, torque_nm=None, power_w=None, dt_s=None):
+    """Metrics over aligned samples (rows = time). ``power_w`` and ``dt_s`` give the energy by the rectangle rule."""
+    p = np.asarray(p_ned_m, float)
+    pd = np.asarray(p_d_ned_m, float)
+    e_pos = np.linalg.norm(p - pd, axis=1)
+    e_att = np.linalg.norm(wrap_pi(np.asarray(euler_rad, float) - np.asarray(euler_d_rad, float)), axis=1)
+    rms_tau = float(np.sqrt(np.mean(np.sum(np.asarray(torque_nm) ** 2, axis=1)))) if torque_nm is not None else float("nan")
+    energy = float(np.sum(power_w) * dt_s) if power_w is not None and dt_s else float("nan")
+    return TrackingMetrics(
+        rms_pos_err_m=float(np.sqrt(np.mean(e_pos**2))),
+        max_pos_err_m=float(np.max(e_pos)),
+        rms_att_err_deg=float(np.degrees(np.sqrt(np.mean(e_att**2)))),
+        rms_torque_nm=rms_tau,
+        energy_j=energy,
+        samples=len(e_pos),
+    )

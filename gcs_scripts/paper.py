@@ -1,0 +1,106 @@
+"""`quadsil paper`: the offline reproduction of the paper's two case studies, plus a payload-and-wind scenario.
+
+Every case × controller × preset is flown in the in-process closed loop (gcs_scripts.closed_loop) with the paper's
+drag and disturbances; one table is printed and written, and the paper's figures (Figs. 5–14) are drawn per preset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+import time
+from pathlib import Path
+
+from gcs_scripts.closed_loop import run_case
+
+CASES = ("case1", "case2")
+KINDS = ("adaptive", "nonadaptive", "pid")
+PRESETS = ("paper", "default")
+SCENARIOS = ("paper", "payload_wind")
+
+HEADER = ("case", "scenario", "controller", "preset", "rms_pos_m", "max_pos_m", "rms_att_deg", "rms_tau_Nm",
+          "energy_kJ")
+
+
+def _row(r) -> tuple:
+    m = r.metrics
+    return (r.case, r.scenario, r.kind, r.preset, f"{m.rms_pos_err_m:.3f}", f"{m.max_pos_err_m:.3f}",
+            f"{m.rms_att_err_deg:.3f}", f"{m.rms_torque_nm:.4f}", f"{m.energy_j / 1e3:.2f}")
+
+
+def format_table(rows: list[tuple]) -> str:
+    widths = [max(len(str(x)) for x in col) for col in zip(HEADER, *rows, strict=False)]
+    line = lambda cells: "  ".join(str(c).rjust(w) if i >= 4 else str(c).ljust(w)  # noqa: E731
+                                   for i, (c, w) in enumerate(zip(cells, widths, strict=True)))
+    return "\n".join([line(HEADER), line(["-" * w for w in widths])] + [line(r) for r in rows])
+
+
+def degradation_table(results) -> str:
+    """How much each controller's RMS position error grows from the paper scenario to payload + wind."""
+    by = {(r.case, r.scenario, r.kind, r.preset): r.metrics.rms_pos_err_m for r in results}
+    lines = ["case   controller   preset   rms_pos paper [m]  rms_pos payload+wind [m]  ratio"]
+    for (case, sc, kind, preset), v in sorted(by.items()):
+        if sc != "paper" or (case, "payload_wind", kind, preset) not in by:
+            continue
+        w = by[(case, "payload_wind", kind, preset)]
+        lines.append(f"{case:6s} {kind:12s} {preset:8s} {v:17.3f}  {w:24.3f}  {w / v if v else float('nan'):5.2f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="quadsil paper", description=__doc__)
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    ap.add_argument("--controllers", nargs="+", default=list(KINDS), choices=KINDS)
+    ap.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
+    ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
+    ap.add_argument("--duration", type=float, default=160.0, help="simulated seconds per run (paper: 160)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=Path("out/paper"))
+    ap.add_argument("--no-figures", action="store_true")
+    a = ap.parse_args(argv)
+
+    combos = [(c, s, k, p) for c in a.cases for s in a.scenarios for p in a.presets for k in a.controllers]
+    results = []
+    t0 = time.perf_counter()
+    for i, (case, sc, kind, preset) in enumerate(combos, 1):
+        label = f"[{i:2d}/{len(combos)}] {case} {sc:12s} {kind:11s} {preset:7s}"
+
+        def progress(f, label=label):
+            print(f"\r{label} {100 * f:5.1f} %", end="", flush=True)
+
+        r = run_case(case, kind, preset, sc, duration_s=a.duration, seed=a.seed, progress=progress)
+        results.append(r)
+        status = "DIVERGED" if r.diverged else f"rms {r.metrics.rms_pos_err_m:.3f} m"
+        print(f"\r{label} done in {r.wall_s:5.2f} s ({r.sim_s / r.wall_s:5.0f}x real time), {status}", flush=True)
+
+    rows = [_row(r) for r in results]
+    table = format_table(rows)
+    deg = degradation_table(results)
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "table.txt").write_text(table + "\n\n" + deg + "\n")
+    with open(a.out / "table.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(HEADER)
+        w.writerows(rows)
+    print()
+    print(table)
+    print()
+    print(deg)
+    if not a.no_figures:
+        from gcs_scripts.plots import paper_figures
+
+        n = 0
+        for case in a.cases:
+            for sc in a.scenarios:
+                for preset in a.presets:
+                    group = [r for r in results if (r.case, r.scenario, r.preset) == (case, sc, preset)]
+                    if group:
+                        n += len(paper_figures(group, a.out, f"{preset}_{sc}"))
+        print(f"\n{n} figures written to {a.out}/")
+    print(f"total {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""The paper's figures (Figs. 5–14) from run logs: one set per case study and preset, all controllers overlaid.
+
+Plots show altitude-up z, as the paper does; the data stay NED.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never needs a display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLORS = {"adaptive": "tab:blue", "nonadaptive": "tab:orange", "pid": "tab:green"}
+LABELS = {"adaptive": "adaptive (paper)", "nonadaptive": "non-adaptive", "pid": "PID"}
+# The paper's figure numbers: case 1 = Figs. 5-9, case 2 = Figs. 10-14.
+FIG_BASE = {"case1": 5, "case2": 10}
+
+
+def _up(p_ned: np.ndarray) -> np.ndarray:
+    q = np.array(p_ned, float)
+    q[:, 2] = -q[:, 2]
+    return q
+
+
+def paper_figures(runs: list, out_dir: Path, tag: str) -> list[Path]:
+    """Write the five figures for runs of one case (same preset/scenario); returns the paths."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    case = runs[0].case
+    base = FIG_BASE.get(case, 0)
+    paths = []
+
+    def save(fig, n, what):
+        path = out_dir / f"fig{base + n:02d}_{case}_{what}_{tag}.png"
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+
+    # 3D path (Figs. 5 / 10)
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    ref = _up(runs[0].log["p_d"])
+    ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1.2, label="reference $P_d$")
+    for r in runs:
+        p = _up(r.log["p"])
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], color=COLORS.get(r.kind), lw=1.0, label=LABELS.get(r.kind, r.kind))
+    ax.set_xlabel("x north [m]")
+    ax.set_ylabel("y east [m]")
+    ax.set_zlabel("z up [m]")
+    ax.set_title(f"{case}: 3D trajectory ({tag})")
+    ax.legend(loc="upper left", fontsize=8)
+    save(fig, 0, "3d")
+
+    # position errors (Figs. 6 / 11)
+    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for r in runs:
+        e = _up(r.log["p"]) - _up(r.log["p_d"])
+        for i, name in enumerate(("x", "y", "z (up)")):
+            axs[i].plot(r.log["t_s"], e[:, i], color=COLORS.get(r.kind), lw=0.9, label=LABELS.get(r.kind, r.kind))
+            axs[i].set_ylabel(f"e_{name} [m]")
+    axs[0].legend(fontsize=8)
+    axs[0].set_title(f"{case}: position tracking error ({tag})")
+    axs[-1].set_xlabel("t [s]")
+    save(fig, 1, "pos_err")
+
+    # attitude errors (Figs. 7 / 12)
+    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for r in runs:
+        e = np.degrees((r.log["euler"] - r.log["euler_d"] + np.pi) % (2 * np.pi) - np.pi)
+        for i, name in enumerate(("φ", "θ", "ψ")):
+            axs[i].plot(r.log["t_s"], e[:, i], color=COLORS.get(r.kind), lw=0.9, label=LABELS.get(r.kind, r.kind))
+            axs[i].set_ylabel(f"e_{name} [deg]")
+    axs[0].legend(fontsize=8)
+    axs[0].set_title(f"{case}: attitude tracking error ({tag})")
+    axs[-1].set_xlabel("t [s]")
+    save(fig, 2, "att_err")
+
+    # adaptive estimates (Figs. 8 / 13)
+    fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for r in runs:
+        if r.kind != "adaptive":
+            continue
+        for i, c in enumerate(("x", "y", "z")):
+            axs[0].plot(r.log["t_s"], r.log["eta_hat"][:, i], lw=0.9, label=f"η̂_{c}")
+            axs[1].plot(r.log["t_s"], r.log["zeta_hat"][:, i], lw=0.9, label=f"ζ̂_{c}")
+    axs[0].set_ylabel("η̂ [m/s²]")
+    axs[1].set_ylabel("ζ̂ [rad/s²]")
+    axs[0].legend(fontsize=8)
+    axs[1].legend(fontsize=8)
+    axs[0].set_title(f"{case}: adaptive estimates, adaptive controller ({tag})")
+    axs[-1].set_xlabel("t [s]")
+    save(fig, 3, "estimates")
+
+    # thrust and torques (Figs. 9 / 14)
+    fig, axs = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+    for r in runs:
+        kw = dict(color=COLORS.get(r.kind), lw=0.8, label=LABELS.get(r.kind, r.kind))
+        axs[0].plot(r.log["t_s"], r.log["thrust_n"], **kw)
+        for i in range(3):
+            axs[i + 1].plot(r.log["t_s"], r.log["torque_nm"][:, i], **kw)
+    axs[0].set_ylabel("T [N]")
+    for i in range(3):
+        axs[i + 1].set_ylabel(f"τ{i + 1} [N·m]")
+    axs[0].legend(fontsize=8)
+    axs[0].set_title(f"{case}: total thrust and torques ({tag})")
+    axs[-1].set_xlabel("t [s]")
+    save(fig, 4, "thrust_torque")
+    return paths
