@@ -1,0 +1,24 @@
+"""`make bench`: every benchmark, one `name: value unit` line per figure."""
+
+import importlib
+import sys
+
+SUITES = ["benchmarks.offline", "benchmarks.sil"]
+
+
+def main(argv: list[str]) -> int:
+    chosen = [s for s in SUITES if not argv or s.rsplit(".", 1)[1] in argv]
+    for name in chosen:
+        try:
+            mod = importlib.import_module(name)
+        except ImportError as exc:
+            print(f"# {name}: not available ({exc})")
+            continue
+        print(f"# {name}")
+        sys.stdout.flush()
+        mod.main()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
