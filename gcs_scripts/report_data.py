@@ -1,0 +1,258 @@
+"""Load a telemetry recording (`quadsil telemetry --record DIR`, `Recorder`) into numpy arrays, and score it.
+
+Layout (docs/telemetry.md): `DIR/meta.json`, `DIR/<sysid>/<topic>.jsonl` with one line per sample
+`{"rx_s": unix receive time, "key": "quadsil/<sysid>/<topic>", "rec": {...the published record...}}`, and
+`DIR/<sysid>/alive.jsonl` (liveliness: `kind` put/delete).
+
+Loading is generic (any JSON object): nested objects flatten to dotted names (`a.b`), numbers become float
+arrays (N,), equal-length numeric lists (N, k) arrays, anything else an object array; a field missing from a
+record is NaN (or None). `tracking_metrics` aligns `state` to `control` in simulated time and reuses
+`gcs_scripts.metrics.tracking_metrics`, so recordings are scored exactly like offline runs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs_scripts.metrics import TrackingMetrics, wrap_pi
+from gcs_scripts.metrics import tracking_metrics as _metrics_from_arrays
+
+ALIVE_FILE = "alive.jsonl"
+META_FILE = "meta.json"
+
+
+def _flatten(rec: Mapping[str, Any], prefix: str = "", out: dict[str, Any] | None = None) -> dict[str, Any]:
+    out = {} if out is None else out
+    for k, v in rec.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            _flatten(v, name + ".", out)
+        else:
+            out[name] = v
+    return out
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _column(values: list[Any]) -> np.ndarray:
+    """One field over N records -> the most specific array that holds it (see module docstring)."""
+    present = [v for v in values if v is not None]
+    if present and all(_is_num(v) for v in present):
+        return np.array([math.nan if v is None else float(v) for v in values], dtype=float)
+    if present and all(isinstance(v, bool) for v in present) and len(present) == len(values):
+        return np.array(values, dtype=bool)
+    if present and all(isinstance(v, list) and all(_is_num(x) or x is None for x in v) for v in present):
+        widths = {len(v) for v in present}
+        if len(widths) == 1:
+            k = widths.pop()
+            arr = np.full((len(values), k), math.nan)
+            for i, v in enumerate(values):
+                if v is not None:
+                    arr[i] = [math.nan if x is None else x for x in v]
+            return arr
+    arr = np.empty(len(values), dtype=object)
+    arr[:] = values
+    return arr
+
+
+@dataclass
+class TopicData:
+    """All samples of one topic of one vehicle; `fields[name]` has one row per sample, in receive order."""
+
+    sysid: str
+    topic: str
+    rx_s: np.ndarray
+    fields: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return len(self.rx_s)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.fields[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.fields
+
+    @property
+    def t_s(self) -> np.ndarray:
+        """Simulated time of each sample (NaN where a record had none)."""
+        return self.fields.get("t_s", np.full(len(self), math.nan))
+
+    def between(self, t0_s: float | None = None, t1_s: float | None = None) -> TopicData:
+        """The samples with t0_s <= t_s <= t1_s."""
+        t = self.t_s
+        m = np.ones(len(t), dtype=bool)
+        if t0_s is not None:
+            m &= t >= t0_s
+        if t1_s is not None:
+            m &= t <= t1_s
+        return TopicData(self.sysid, self.topic, self.rx_s[m], {k: v[m] for k, v in self.fields.items()})
+
+
+def records_to_topic(sysid: str, topic: str, rx_s: Iterable[float], records: Iterable[Mapping]) -> TopicData:
+    """Build a `TopicData` from parsed records (used by the loader, and by tests on in-memory data)."""
+    rx = np.asarray(list(rx_s), dtype=float)
+    flat = [_flatten(r) for r in records]
+    names: dict[str, None] = {}
+    for f in flat:
+        names.update(dict.fromkeys(f))
+    return TopicData(sysid, topic, rx, {n: _column([f.get(n) for f in flat]) for n in names})
+
+
+def load_topic(path: str | Path, sysid: str | None = None, topic: str | None = None) -> TopicData:
+    """Load one `<topic>.jsonl` file; lines without a `rec` object (deletes, non-JSON) are skipped."""
+    path = Path(path)
+    rx, recs = [], []
+    with open(path, encoding="utf-8") as f:
+        for line in f:
+            if not line.strip():
+                continue
+            try:
+                obj = json.loads(line)
+            except ValueError:
+                continue  # a line cut short by a crash: keep the rest
+            rec = obj.get("rec")
+            if isinstance(rec, dict):
+                rx.append(obj.get("rx_s", math.nan))
+                recs.append(rec)
+    return records_to_topic(sysid or path.parent.name, topic or path.name[: -len(".jsonl")], rx, recs)
+
+
+@dataclass
+class Recording:
+    """A loaded recording: `vehicles[sysid][topic]` -> `TopicData`, `alive[sysid]` -> [(rx_s, online)]."""
+
+    directory: Path
+    meta: dict[str, Any]
+    vehicles: dict[str, dict[str, TopicData]] = field(default_factory=dict)
+    alive: dict[str, list[tuple[float, bool]]] = field(default_factory=dict)
+
+    @property
+    def sysids(self) -> list[str]:
+        return sorted(self.vehicles, key=lambda s: (len(s), s))
+
+    def topic(self, sysid: int | str, topic: str) -> TopicData:
+        try:
+            return self.vehicles[str(sysid)][topic]
+        except KeyError:
+            have = {s: sorted(t) for s, t in self.vehicles.items()}
+            raise KeyError(
+                f"no topic {topic!r} for sysid {sysid} in {self.directory} (have {have})"
+            ) from None
+
+
+def load_recording(directory: str | Path) -> Recording:
+    """Load every `<sysid>/<topic>.jsonl` under `directory` (topic sub-keys `a/b` are stored as `a.b`)."""
+    d = Path(directory)
+    if not d.is_dir():
+        raise FileNotFoundError(f"no recording directory {d}")
+    meta_path = d / META_FILE
+    meta = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.exists() else {}
+    rec = Recording(d, meta)
+    for vdir in sorted(p for p in d.iterdir() if p.is_dir()):
+        for path in sorted(vdir.glob("*.jsonl")):
+            if path.name == ALIVE_FILE:
+                events = []
+                for line in path.read_text(encoding="utf-8").splitlines():
+                    try:
+                        obj = json.loads(line)
+                    except ValueError:
+                        continue
+                    events.append((float(obj.get("rx_s", math.nan)), obj.get("kind", "put") == "put"))
+                rec.alive[vdir.name] = events
+                continue
+            data = load_topic(path, vdir.name, path.name[: -len(".jsonl")])
+            rec.vehicles.setdefault(vdir.name, {})[data.topic] = data
+    return rec
+
+
+def euler_from_quaternion(q_wxyz: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles (phi, theta, psi) of body FRD -> NED unit quaternions, rows (N, 4) -> (N, 3)."""
+    q = np.atleast_2d(np.asarray(q_wxyz, dtype=float))
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    phi = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    psi = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([phi, theta, psi], axis=1)
+
+
+def interp_rows(t_new: np.ndarray, t: np.ndarray, y: np.ndarray, angles: bool = False) -> np.ndarray:
+    """Linear interpolation of each column of `y` (N, k) at `t_new`; NaN outside `t`'s range.
+
+    `angles`: unwrap before and wrap to (-π, π] after, so that ψ crossing ±π does not interpolate through 0.
+    """
+    y = np.asarray(y, dtype=float).reshape(len(t), -1)
+    ok = np.isfinite(t) & np.all(np.isfinite(y), axis=1)
+    t, y = np.asarray(t, dtype=float)[ok], y[ok]
+    out = np.full((len(t_new), y.shape[1]), math.nan)
+    if len(t) == 0:
+        return out
+    order = np.argsort(t, kind="stable")
+    t, y = t[order], y[order]
+    if angles:
+        y = np.unwrap(y, axis=0)
+    inside = (t_new >= t[0]) & (t_new <= t[-1])
+    for j in range(y.shape[1]):
+        out[inside, j] = np.interp(t_new[inside], t, y[:, j])
+    return wrap_pi(out) if angles else out
+
+
+@dataclass(frozen=True)
+class TrackingFields:
+    """Field names used for scoring; the defaults are those of docs/telemetry.md."""
+
+    ref_pos: str = "p_d_ned_m"  # control: the paper's P_d(t)
+    ref_att: str = "euler_d_rad"  # control: Θ_d (Eqs. 30-31)
+    torque: str = "torque_nm"  # control: τ (Eq. 49)
+    pos: str = "p_ned_m"  # state: ground-truth position
+    quat: str = "q_wxyz"  # state: ground-truth attitude
+    att_fallback: str = "euler_rad"  # control: measured Θ, used when state has no quaternion
+    power: str = "power_w"  # motors: electrical power of all motors (optional)
+
+
+def tracking_metrics(
+    recording: Recording,
+    sysid: int | str,
+    t0_s: float | None = None,
+    t1_s: float | None = None,
+    fields: TrackingFields = TrackingFields(),
+) -> TrackingMetrics:
+    """RMS/max position error |P − P_d| and RMS attitude error |Θ − Θ_d| of one vehicle over [t0_s, t1_s].
+
+    Evaluated at the `control` samples: the reference comes from `control`, the true position and attitude
+    from `state` interpolated to the control times (both are stamped with simulated `t_s`). Samples outside
+    the state's time span are left out.
+    """
+    ctrl = recording.topic(sysid, "control").between(t0_s, t1_s)
+    state = recording.topic(sysid, "state")
+    t = ctrl.t_s
+    p = interp_rows(t, state.t_s, state[fields.pos])
+    if fields.quat in state:
+        att = interp_rows(t, state.t_s, euler_from_quaternion(state[fields.quat]), angles=True)
+    else:
+        att = np.asarray(ctrl[fields.att_fallback], dtype=float)
+    pd = np.asarray(ctrl[fields.ref_pos], dtype=float).reshape(len(t), -1)
+    attd = np.asarray(ctrl[fields.ref_att], dtype=float).reshape(len(t), -1)
+    ok = np.isfinite(t) & np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(pd), axis=1)
+    ok &= np.all(np.isfinite(att), axis=1) & np.all(np.isfinite(attd), axis=1)
+    if not ok.any():
+        raise ValueError(f"sysid {sysid}: no control sample overlaps the state samples in time")
+    torque = ctrl[fields.torque][ok] if fields.torque in ctrl else None
+    power = dt_s = None
+    motors = recording.vehicles.get(str(sysid), {}).get("motors")
+    if motors is not None and fields.power in motors:
+        m = motors.between(t0_s, t1_s)
+        pw = np.asarray(m[fields.power], dtype=float)
+        pw = pw.sum(axis=1) if pw.ndim == 2 else pw  # per-motor powers -> vehicle
+        if len(m) > 1:
+            power, dt_s = pw, float(np.median(np.diff(m.t_s)))
+    return _metrics_from_arrays(p[ok], pd[ok], att[ok], attd[ok], torque_nm=torque, power_w=power, dt_s=dt_s)

@@ -1,0 +1,420 @@
+"""Vehicle-side telemetry on Zenoh: `TelemetryPublisher` (docs/telemetry.md, docs/contracts.md).
+
+Telemetry never sits on the control path (DESIGN.md): `publish()` must not block or raise, whether or not a
+router is there, and must cost the control loop only a few µs. Hence:
+
+- the session is opened in a background thread (a client with no router waits in `zenoh.open`); until it is
+  open, and whenever the link to the router is down, `publish()` drops the record and counts it;
+- `publish()` only snapshots the record (arrays -> lists, containers copied, ~5 µs) and queues it; a worker
+  thread encodes JSON and calls `put`. JSON of a 40-number record costs 25-90 µs, and in lockstep the worker
+  does it while the control loop waits for its next sensor packet. Queues are bounded: full = drop + count;
+- streams (`state`, `motors`, `control`, `status`, any other topic) use `CongestionControl.DROP`, priority
+  `DATA_HIGH`, `express=False` (batched: no loss at these rates on a 2-core box, zenoh-notes §6);
+- event topics (`mission`) use `CongestionControl.BLOCK` so that Zenoh does not drop them under load, on their
+  own worker and queue, so that a stalled stream never delays nor drops an event;
+- every record is a JSON object (`application/json`): the caller's dict plus `"schema": SCHEMA_VERSION`; `t_s`
+  (simulated seconds) is the caller's and is kept as given. numpy arrays and scalars become lists and numbers,
+  Enums their names, non-finite floats `null` (strict JSON, so REST and PlotJuggler can read it);
+- keys are `quadsil/<sysid>/<topic>`; a liveliness token `quadsil/<sysid>/alive` lives as long as the session.
+
+`should_publish(topic, t_s)` decimates on simulated time to `DEFAULT_RATES_HZ` (or the `rates` given), so a
+250 Hz loop publishes `control` at 50 Hz without building the other 4 records of 5.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import logging
+import math
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import zenoh
+
+from quadsil_common.zenoh_config import check_config, client_config, load_config_file
+
+log = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 1
+KEY_PREFIX = "quadsil"
+
+# Publication rates in Hz of *simulated* time; None = every record (events). See docs/telemetry.md.
+DEFAULT_RATES_HZ: dict[str, float | None] = {
+    "state": 50.0,
+    "motors": 50.0,
+    "control": 50.0,
+    "status": 2.0,
+    "mission": None,
+}
+EVENT_TOPICS = frozenset({"mission"})  # low rate, must not be lost: BLOCK, off the caller's thread
+# Bounds the memory a stalled worker can hold (~2 KB a record): 4096 is ~25 s of one process's streams.
+# Only an unpaced burst (a loop that never waits, so the worker gets the GIL only every 5 ms) fills it.
+STREAM_QUEUE_SIZE = 4096
+EVENT_QUEUE_SIZE = 256
+
+_TIME_TOL_S = 1e-6  # MAVLink time_usec resolution: a record 1 µs early still counts as due
+
+
+def key(sysid: int | str, topic: str) -> str:
+    """`quadsil/<sysid>/<topic>`."""
+    return f"{KEY_PREFIX}/{sysid}/{topic}"
+
+
+def alive_key(sysid: int | str) -> str:
+    return key(sysid, "alive")
+
+
+def _json_default(o: Any) -> Any:
+    if hasattr(o, "tolist"):  # numpy arrays and numpy scalars, without importing numpy here
+        return o.tolist()
+    if isinstance(o, enum.Enum):
+        return o.name
+    if isinstance(o, (set, frozenset)):
+        return sorted(o)
+    raise TypeError(f"{type(o).__name__} is not JSON serializable")
+
+
+def snapshot(record: Mapping[str, Any]) -> dict[str, Any]:
+    """Copy of a record that the caller may mutate afterwards (arrays updated in place, reused lists).
+
+    A flat loop with exact type tests rather than recursion: this runs in the caller's control loop.
+    """
+    out = {}
+    for k, v in record.items():
+        t = type(v)
+        if t is float or t is int or t is str or t is bool or v is None:
+            out[k] = v
+        elif t is list or t is tuple:
+            out[k] = list(v)
+        elif hasattr(v, "tolist"):  # numpy array or scalar
+            out[k] = v.tolist()
+        elif isinstance(v, Mapping):
+            out[k] = snapshot(v)
+        else:
+            out[k] = v
+    return out
+
+
+def _finite(o: Any) -> Any:
+    """Copy of `o` with NaN/inf replaced by None (slow path, only when a record holds one)."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, Mapping):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    try:
+        return _finite(_json_default(o))
+    except TypeError:
+        return o
+
+
+def encode_record(record: Mapping[str, Any]) -> str:
+    """The JSON text published for `record`: `{"schema": N, ...record}`, compact, strict (no NaN)."""
+    rec = {"schema": SCHEMA_VERSION, **record}
+    try:
+        return json.dumps(rec, separators=(",", ":"), allow_nan=False, default=_json_default)
+    except ValueError:  # a non-finite float somewhere
+        return json.dumps(_finite(rec), separators=(",", ":"), allow_nan=False, default=_json_default)
+
+
+class Decimator:
+    """Per-topic rate limiter on simulated time (pure: time is passed in).
+
+    Due instants are anchored (`next += period`), so a 240 Hz caller still gets 50 Hz on average; after a gap
+    the anchor moves to now (no burst), and time going backwards (a new run) re-arms the topic.
+    """
+
+    def __init__(self, rates_hz: Mapping[str, float | None] | None = None):
+        self.rates_hz: dict[str, float | None] = dict(DEFAULT_RATES_HZ)
+        if rates_hz:
+            self.rates_hz.update(rates_hz)
+        self._next_due: dict[str, float] = {}
+
+    def due(self, topic: str, t_s: float) -> bool:
+        rate = self.rates_hz.get(topic)
+        if not rate or rate <= 0:
+            return True
+        period = 1.0 / rate
+        nxt = self._next_due.get(topic)
+        if nxt is not None and t_s < nxt - period - _TIME_TOL_S:
+            nxt = None  # time went backwards: a new run
+        if nxt is not None and t_s < nxt - _TIME_TOL_S:
+            return False
+        nxt = t_s + period if nxt is None else nxt + period
+        if nxt <= t_s:
+            nxt = t_s + period
+        self._next_due[topic] = nxt
+        return True
+
+
+class TelemetryPublisher:
+    """Publishes one vehicle's telemetry records on `quadsil/<sysid>/<topic>`.
+
+    `config`: None = client of the local router tcp/127.0.0.1:7447; `"tcp/127.0.0.1:PORT"` = client of that
+    router; a `zenoh.Config` (checked: loopback only, multicast off); a path to a JSON5 file (any endpoints,
+    multicast must be off); or `"off"` (count and drop). A bad config raises `UnsafeZenohConfig` here, at
+    start-up; after that nothing raises.
+    `rates`: Hz of simulated time per topic, merged over `DEFAULT_RATES_HZ` (used by `should_publish`).
+    """
+
+    def __init__(
+        self,
+        sysid: int,
+        config: zenoh.Config | str | os.PathLike | None = None,
+        rates: Mapping[str, float | None] | None = None,
+    ):
+        self.sysid = sysid
+        self.decimator = Decimator(rates)
+        self._lock = threading.Lock()
+        self._closing = threading.Event()
+        self._connected = threading.Event()
+        self._ready = False  # session open and publishers declared; plain bool: read on every publish()
+        self._state = "connecting"
+        self._session: zenoh.Session | None = None
+        self._token = None
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._queryables: dict[str, Callable[[], Any]] = {}
+        self._declared: list[Any] = []
+        self._links = 0
+        self._counts: dict[str, list[int]] = {}  # topic -> [published, dropped, errors]
+        self._last_error: str | None = None
+        # SimpleQueue: put() is ~40 ns and never blocks; the bound is checked with qsize() (racy by a few).
+        self._streams: queue.SimpleQueue = queue.SimpleQueue()
+        self._events: queue.SimpleQueue = queue.SimpleQueue()
+        self._workers: list[threading.Thread] = []
+
+        if isinstance(config, str) and config == "off":
+            self._config = None
+            self._state = "off"
+            return
+        if config is None:
+            self._config = client_config()
+        elif isinstance(config, str) and config.startswith("tcp/"):
+            self._config = client_config([config])
+        elif isinstance(config, zenoh.Config):
+            self._config = check_config(config)
+        else:
+            self._config = load_config_file(config)
+        self._opener = threading.Thread(target=self._open, name=f"zenoh-open-{sysid}", daemon=True)
+        self._opener.start()
+
+    # -- caller side: must stay cheap, must not block, must not raise --------------------------------------
+
+    def should_publish(self, topic: str, t_s: float) -> bool:
+        """True when `topic` is due at simulated time `t_s` (and remembers it); ask before building it."""
+        return self.decimator.due(topic, t_s)
+
+    def publish(self, topic: str, record: Mapping[str, Any]) -> bool:
+        """Queue `record` for `quadsil/<sysid>/<topic>`; True if accepted, False if dropped (counted).
+
+        The record is copied here, so the caller may reuse or mutate it right after the call.
+        """
+        try:
+            if not (self._ready and self._links):  # not open yet, router away, closed or off
+                self._count(topic, 1)
+                return False
+            if topic in EVENT_TOPICS:
+                q, limit = self._events, EVENT_QUEUE_SIZE
+            else:
+                q, limit = self._streams, STREAM_QUEUE_SIZE
+            if q.qsize() >= limit:
+                self._count(topic, 1)
+                return False
+            q.put((topic, snapshot(record)))
+            self._count(topic, 0)
+            return True
+        except Exception as e:  # noqa: BLE001 - telemetry must never take the vehicle down
+            self._error(topic, e)
+            return False
+
+    def maybe_publish(self, topic: str, record: Mapping[str, Any]) -> bool:
+        """`publish` if `should_publish(topic, record["t_s"])`; for records that are cheap to build anyway."""
+        if not self.should_publish(topic, record.get("t_s", 0.0)):
+            return False
+        return self.publish(topic, record)
+
+    def declare_queryable(self, name: str, fn: Callable[[], Any]) -> None:
+        """Answer `get quadsil/<sysid>/<name>` with `fn()` as JSON (e.g. `params`, `status`).
+
+        `fn` runs on a Zenoh thread: it must return quickly (a copy of the latest values, not a computation).
+        Declared now if the session is open, else as soon as it opens.
+        """
+        with self._lock:
+            self._queryables[name] = fn
+            if self._session is not None:
+                self._declare_queryable(self._session, name, fn)
+
+    def stats(self) -> dict[str, Any]:
+        """Totals and per-topic counts: `published` (queued for Zenoh), `dropped` (no link, full, off)."""
+        with self._lock:
+            topics = {
+                t: {"published": c[0], "dropped": c[1], "errors": c[2]} for t, c in list(self._counts.items())
+            }
+            state = self._state
+            if state == "connected" and not self._links:
+                state = "disconnected"
+        return {
+            "state": state,
+            "published": sum(t["published"] for t in topics.values()),
+            "dropped": sum(t["dropped"] for t in topics.values()),
+            "errors": sum(t["errors"] for t in topics.values()),
+            "topics": topics,
+            "last_error": self._last_error,
+        }
+
+    @property
+    def connected(self) -> bool:
+        """Session open and linked to at least one router/peer right now."""
+        return self._ready and self._links > 0
+
+    def wait_connected(self, timeout_s: float) -> bool:
+        """Wait up to `timeout_s` for the session to open and link (tests and tools, not the control loop)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.connected:
+            if time.monotonic() > deadline or self._closing.is_set():
+                return False
+            time.sleep(0.01)
+        return True
+
+    def close(self) -> None:
+        """Undeclare the liveliness token and close the session; idempotent, safe from any thread."""
+        with self._lock:
+            if self._closing.is_set():
+                return
+            self._closing.set()
+            self._ready = False
+            if self._state != "off":
+                self._state = "closed"
+            session, self._session = self._session, None
+            token, self._token = self._token, None
+            self._pubs = {}
+        for q in (self._streams, self._events):
+            q.put(None)
+        for w in self._workers:
+            w.join(timeout=2.0)  # a worker stuck in a BLOCK put is a daemon and dies with the session
+        if session is not None:
+            try:
+                if token is not None:
+                    token.undeclare()
+                session.close()
+            except Exception as e:  # noqa: BLE001
+                self._error("session", e)
+
+    def __enter__(self) -> TelemetryPublisher:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- internals ------------------------------------------------------------------------------------------
+
+    def _count(self, topic: str, idx: int) -> None:
+        # No lock on this hot path: under the GIL, setdefault is atomic, and callers (published, dropped) and
+        # the worker (errors) touch different slots; only two threads publishing one topic could lose a count.
+        c = self._counts.get(topic) or self._counts.setdefault(topic, [0, 0, 0])
+        c[idx] += 1
+
+    def _error(self, topic: str, e: BaseException) -> None:
+        self._count(topic, 2)
+        first = self._last_error is None
+        self._last_error = f"{topic}: {type(e).__name__}: {e}"
+        (log.warning if first else log.debug)("telemetry %s", self._last_error)
+
+    def _open(self) -> None:
+        """Background: open the session (retry if the config makes open() fail fast), declare everything."""
+        delay_s = 0.25
+        session = None
+        while not self._closing.is_set():
+            try:
+                session = zenoh.open(self._config)
+                break
+            except Exception as e:  # noqa: BLE001 - e.g. a user config with connect timeout 0 and no router yet
+                log.debug("zenoh open failed (%s), retrying in %.2f s", e, delay_s)
+                self._closing.wait(delay_s)
+                delay_s = min(2 * delay_s, 2.0)
+        if session is None:
+            return
+        try:
+            # Track whether any transport is up, so publish() can count drops while the router is away.
+            listener = session.info.declare_transport_events_listener(self._on_transport, history=True)
+            self._declared.append(listener)
+            token = session.liveliness().declare_token(alive_key(self.sysid))
+        except Exception as e:  # noqa: BLE001
+            self._error("session", e)
+            session.close()
+            return
+        with self._lock:
+            if self._closing.is_set():  # close() ran while we were opening
+                token.undeclare()
+                session.close()
+                return
+            self._session, self._token = session, token
+            for topic in DEFAULT_RATES_HZ:
+                self._pubs[topic] = self._new_publisher(session, topic)
+            for name, fn in self._queryables.items():
+                self._declare_queryable(session, name, fn)
+            for name, q in (("streams", self._streams), ("events", self._events)):
+                w = threading.Thread(target=self._work, args=(q,), name=f"zenoh-{name}", daemon=True)
+                w.start()
+                self._workers.append(w)
+            self._state = "connected"
+            self._ready = True
+        self._connected.set()
+
+    def _on_transport(self, event) -> None:
+        # Zenoh thread: just count, never block.
+        with self._lock:
+            self._links = max(0, self._links + (1 if event.kind == zenoh.SampleKind.PUT else -1))
+
+    def _new_publisher(self, session: zenoh.Session, topic: str) -> zenoh.Publisher:
+        event = topic in EVENT_TOPICS
+        return session.declare_publisher(
+            key(self.sysid, topic),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            congestion_control=zenoh.CongestionControl.BLOCK if event else zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.DATA if event else zenoh.Priority.DATA_HIGH,
+            express=False,
+        )
+
+    def _declare_publisher(self, topic: str) -> zenoh.Publisher:
+        with self._lock:
+            pub = self._pubs.get(topic)
+            if pub is None:
+                if self._session is None:
+                    raise RuntimeError("session not open")
+                pub = self._pubs[topic] = self._new_publisher(self._session, topic)
+            return pub
+
+    def _declare_queryable(self, session: zenoh.Session, name: str, fn: Callable[[], Any]) -> None:
+        k = key(self.sysid, name)
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                payload = encode_record(fn())
+            except Exception as e:  # noqa: BLE001
+                self._error(name, e)
+                query.reply_err(f"{k}: {type(e).__name__}: {e}")
+                return
+            query.reply(k, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+        self._declared.append(session.declare_queryable(k, on_query))
+
+    def _work(self, q: queue.SimpleQueue) -> None:
+        """Worker: encode and put, in order, until close() sends None."""
+        while True:
+            item = q.get()
+            if item is None:
+                return
+            topic, record = item
+            try:
+                pub = self._pubs.get(topic) or self._declare_publisher(topic)  # new topic: declare once
+                pub.put(encode_record(record))  # a BLOCK put (events) may wait here, never in the caller
+            except Exception as e:  # noqa: BLE001
+                if not self._closing.is_set():
+                    self._error(topic, e)

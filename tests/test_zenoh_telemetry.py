@@ -1,0 +1,335 @@
+"""TelemetryPublisher: never blocks nor raises, delivers complete ordered JSON, survives a router restart."""
+
+import enum
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from gcs_scripts.zenoh_router import start_router
+from quadsil_common.telemetry import (
+    SCHEMA_VERSION,
+    Decimator,
+    TelemetryPublisher,
+    encode_record,
+    snapshot,
+)
+from quadsil_common.zenoh_config import UnsafeZenohConfig, client_config, endpoint, free_local_port
+
+
+def wait_until(pred, timeout_s=10.0, step_s=0.02):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(step_s)
+    return pred()
+
+
+class Collector:
+    """A tool-side client session collecting every `quadsil/**` sample (callback -> list, nothing else)."""
+
+    def __init__(self, port, key="quadsil/**"):
+        self.session = zenoh.open(client_config([endpoint(port)]))
+        self.samples = []
+        self._lock = threading.Lock()
+        self.sub = self.session.declare_subscriber(key, self._on)
+
+    def _on(self, s):
+        with self._lock:
+            self.samples.append((str(s.key_expr), str(s.encoding), s.payload.to_bytes()))
+
+    def records(self, key):
+        with self._lock:
+            return [json.loads(p) for k, _, p in self.samples if k == key]
+
+    def close(self):
+        self.sub.undeclare()
+        self.session.close()
+
+
+def handshake(pub, col, sysid, timeout_s=10.0):
+    """Publish on a scratch topic until the collector sees it: the routes exist, nothing later is lost."""
+    assert pub.wait_connected(timeout_s)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        pub.publish("handshake", {"t_s": 0.0})
+        if wait_until(lambda: col.records(f"quadsil/{sysid}/handshake"), 0.2):
+            return
+    raise AssertionError("subscriber never saw the publisher")
+
+
+@pytest.fixture
+def router():
+    r = start_router(free_local_port(), reuse=False)
+    try:
+        yield r
+    finally:
+        r.close()
+
+
+def port_of(router):
+    return int(router.endpoint.rsplit(":", 1)[1])
+
+
+# -- pure parts: decimation and encoding --------------------------------------------------------------------
+
+
+def test_decimator_gives_the_stated_rate_of_simulated_time():
+    d = Decimator({"control": 50.0})
+    ticks = [k / 250.0 for k in range(2500)]  # 10 s of a 250 Hz loop
+    due = [t for t in ticks if d.due("control", t)]
+    assert len(due) == 500
+    assert np.allclose(np.diff(due), 0.02)
+
+
+def test_decimator_anchors_due_times_for_rates_that_do_not_divide():
+    d = Decimator({"state": 50.0})
+    n = sum(d.due("state", k / 240.0) for k in range(2400))  # 10 s at 240 Hz
+    assert abs(n - 500) <= 1
+
+
+def test_decimator_passes_events_and_rearms_when_time_goes_back():
+    d = Decimator({"status": 2.0})
+    assert all(d.due("mission", 1.0) for _ in range(5))  # events: every call
+    assert d.due("status", 10.0) and not d.due("status", 10.1)
+    assert d.due("status", 0.0)  # a new run
+
+
+def test_default_rates():
+    d = Decimator()
+    assert d.rates_hz == {"state": 50.0, "motors": 50.0, "control": 50.0, "status": 2.0, "mission": None}
+
+
+class Mode(enum.Enum):
+    AUTO = 3
+
+
+def test_encode_record_is_strict_json_with_schema_and_the_callers_t_s():
+    rec = {"t_s": 12.345678901, "z1": np.array([1.0, np.nan, 3.0]), "k": np.float32(0.5), "mode": Mode.AUTO}
+    rec["nested"] = {"inf": float("inf")}
+    out = json.loads(encode_record(rec), parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert out == {
+        "schema": SCHEMA_VERSION,
+        "t_s": 12.345678901,
+        "z1": [1.0, None, 3.0],
+        "k": 0.5,
+        "mode": "AUTO",
+        "nested": {"inf": None},
+    }
+
+
+def test_snapshot_decouples_from_later_mutation():
+    a = np.zeros(3)
+    lst = [1.0, 2.0]
+    snap = snapshot({"a": a, "l": lst, "d": {"b": a}})
+    a[:] = 7.0
+    lst.append(3.0)
+    assert snap == {"a": [0.0, 0.0, 0.0], "l": [1.0, 2.0], "d": {"b": [0.0, 0.0, 0.0]}}
+
+
+# -- no router ----------------------------------------------------------------------------------------------
+
+
+def test_without_router_publish_is_quick_counts_drops_and_never_raises():
+    t0 = time.perf_counter()
+    pub = TelemetryPublisher(7, client_config([endpoint(free_local_port())]))  # nobody listens there
+    created_s = time.perf_counter() - t0
+    try:
+        t0 = time.perf_counter()
+        results = [pub.publish("control", {"t_s": i * 0.004, "x": object()}) for i in range(1000)]
+        elapsed_s = time.perf_counter() - t0
+        assert created_s < 0.5  # the session opens in the background
+        assert elapsed_s < 0.25  # measured ~0.5 ms for the 1000
+        assert not any(results)
+        st = pub.stats()
+        assert st["state"] == "connecting"
+        assert (st["published"], st["dropped"], st["errors"]) == (0, 1000, 0)
+        assert pub.declare_queryable("status", lambda: {}) is None  # deferred, no error
+    finally:
+        t0 = time.perf_counter()
+        pub.close()
+        pub.close()  # idempotent
+        assert time.perf_counter() - t0 < 1.0
+    assert pub.stats()["state"] == "closed"
+    assert pub.publish("control", {"t_s": 0.0}) is False
+
+
+def test_off_publisher_only_counts():
+    with TelemetryPublisher(1, "off") as pub:
+        assert pub.publish("state", {"t_s": 0.0}) is False
+        assert pub.stats()["state"] == "off" and pub.stats()["dropped"] == 1
+
+
+# -- with a router ------------------------------------------------------------------------------------------
+
+
+def test_records_arrive_complete_in_order_as_json(router):
+    col = Collector(port_of(router))
+    pub = TelemetryPublisher(3, client_config([router.endpoint]))
+    try:
+        handshake(pub, col, 3)
+        rec = {"t_s": 0.0, "z1": np.zeros(3), "thrust_n": 19.6, "mode": "AUTO"}
+        for i in range(500):
+            rec["t_s"] = i * 0.004
+            rec["z1"][:] = i  # mutated in place right after publish: must not leak into earlier records
+            assert pub.publish("control", rec)
+        for i in range(5):
+            assert pub.publish("mission", {"t_s": float(i), "event": "waypoint_reached", "seq": i})
+        assert wait_until(lambda: len(col.records("quadsil/3/control")) == 500)
+        assert wait_until(lambda: len(col.records("quadsil/3/mission")) == 5)
+        got = col.records("quadsil/3/control")
+        assert [r["t_s"] for r in got] == [i * 0.004 for i in range(500)]
+        assert all(r["z1"] == [float(i)] * 3 for i, r in enumerate(got))
+        assert all(r["schema"] == SCHEMA_VERSION and r["mode"] == "AUTO" for r in got)
+        assert [r["seq"] for r in col.records("quadsil/3/mission")] == list(range(5))
+        assert {enc for k, enc, _ in col.samples} == {"application/json"}
+        st = pub.stats()
+        assert st["topics"]["control"] == {"published": 500, "dropped": 0, "errors": 0}
+        # An unserializable record is counted as an error by the worker, not raised.
+        assert pub.publish("control", {"t_s": 9.0, "bad": object()})
+        assert wait_until(lambda: pub.stats()["errors"] == 1)
+        assert "bad" not in str(col.records("quadsil/3/control")[-1])
+    finally:
+        pub.close()
+        col.close()
+
+
+def test_liveliness_token_appears_and_goes_on_close(router):
+    col = Collector(port_of(router))
+    events = []
+    live = col.session.liveliness().declare_subscriber(
+        "quadsil/*/alive", lambda s: events.append((str(s.key_expr), s.kind)), history=True
+    )
+    pub = TelemetryPublisher(5, router.endpoint)  # an endpoint string is a client config too
+    try:
+        assert wait_until(lambda: ("quadsil/5/alive", zenoh.SampleKind.PUT) in events)
+        alive = [
+            str(r.ok.key_expr) for r in col.session.liveliness().get("quadsil/*/alive", timeout=2) if r.ok
+        ]
+        assert alive == ["quadsil/5/alive"]
+        pub.close()
+        assert wait_until(lambda: ("quadsil/5/alive", zenoh.SampleKind.DELETE) in events)
+    finally:
+        pub.close()
+        live.undeclare()
+        col.close()
+
+
+def test_queryables_answer_json_and_errors(router):
+    col = Collector(port_of(router))
+    pub = TelemetryPublisher(2, client_config([router.endpoint]))
+    try:
+        pub.declare_queryable("status", lambda: {"t_s": 4.5, "mode": "HOLD", "armed": True})
+        pub.declare_queryable("params", lambda: 1 / 0)
+        assert pub.wait_connected(10)
+
+        def get(name):
+            return list(col.session.get(f"quadsil/*/{name}", timeout=2.0))
+
+        assert wait_until(lambda: get("status"), 5)
+        (reply,) = get("status")
+        assert str(reply.ok.key_expr) == "quadsil/2/status"
+        assert json.loads(reply.ok.payload.to_bytes()) == {
+            "schema": 1,
+            "t_s": 4.5,
+            "mode": "HOLD",
+            "armed": True,
+        }
+        (bad,) = get("params")
+        assert bad.err is not None and "ZeroDivisionError" in bad.err.payload.to_string()
+        assert pub.stats()["errors"] == 1
+    finally:
+        pub.close()
+        col.close()
+
+
+def test_publisher_started_before_the_router_connects_when_it_appears():
+    port = free_local_port()
+    pub = TelemetryPublisher(4, client_config([endpoint(port)]))
+    pub.declare_queryable("status", lambda: {"t_s": 1.0})
+    try:
+        assert not pub.publish("state", {"t_s": 0.0})
+        with start_router(port, reuse=False):
+            col = Collector(port)
+            try:
+                handshake(pub, col, 4)
+                assert pub.publish("state", {"t_s": 1.0})
+                assert wait_until(lambda: col.records("quadsil/4/state"))
+                assert [r.ok for r in col.session.get("quadsil/4/status", timeout=2.0)][0] is not None
+            finally:
+                col.close()
+    finally:
+        pub.close()
+
+
+class RouterProcess:
+    """`python -m gcs_scripts.zenoh_router` in a subprocess, stopped by pid."""
+
+    def __init__(self, port):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "gcs_scripts.zenoh_router", "--port", str(port), "--no-reuse"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        line = self.proc.stdout.readline()  # the router prints one line once it listens
+        assert "listening on" in line, line
+        # Drain the rest so the pipe never fills and blocks the router.
+        threading.Thread(target=self.proc.stdout.read, daemon=True).start()
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()  # SIGKILL: the kernel closes its sockets at once, like a crash
+        self.proc.wait(timeout=10)
+
+
+def test_router_restart_drops_without_blocking_then_delivery_resumes():
+    port = free_local_port()
+    routers = [RouterProcess(port)]
+    col = pub = None
+    try:
+        col = Collector(port)
+        pub = TelemetryPublisher(6, client_config([endpoint(port)]))
+        handshake(pub, col, 6)
+        assert pub.publish("state", {"t_s": 1.0})
+        assert wait_until(lambda: col.records("quadsil/6/state"))
+
+        routers[0].kill()
+        assert wait_until(lambda: not pub.connected, 5)
+        dropped0 = pub.stats()["dropped"]
+        t0 = time.perf_counter()
+        results = [pub.publish("state", {"t_s": 2.0 + i}) for i in range(200)]
+        assert time.perf_counter() - t0 < 0.25
+        assert not any(results)
+        assert pub.stats()["dropped"] - dropped0 == 200
+        assert pub.stats()["state"] == "disconnected"
+
+        routers.append(RouterProcess(port))  # same port; both clients reconnect by themselves
+        assert wait_until(lambda: pub.connected, 10)
+
+        def delivered():
+            pub.publish("state", {"t_s": 100.0})
+            return any(r["t_s"] == 100.0 for r in col.records("quadsil/6/state"))
+
+        assert wait_until(delivered, 10, step_s=0.1)
+        assert not any(2.0 <= r["t_s"] < 100.0 for r in col.records("quadsil/6/state"))
+        assert pub.stats()["errors"] == 0
+    finally:
+        if pub:
+            pub.close()
+        if col:
+            col.close()
+        for r in routers:
+            r.kill()
+
+
+def test_bad_configs_fail_at_construction_not_later(tmp_path):
+    for bad in ("tcp/10.0.0.1:7447", tmp_path / "missing.json5", zenoh.Config()):
+        with pytest.raises(UnsafeZenohConfig):
+            TelemetryPublisher(1, bad)
