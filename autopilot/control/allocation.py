@@ -16,8 +16,10 @@ Eq. (12) at v_max. A feasible request is met exactly. Otherwise the priorities a
 given-up-first:
 1. roll and pitch torque (τ1, τ2) — scaled down (keeping their ratio) only if their differential alone exceeds
      the motor range;
-  2. thrust T — the collective T/4b is shifted into the range roll/pitch leave, only if no amount of yaw makes
-     (T, τ1, τ2) fit;
+  2. thrust T — never raised above the request (PX4 without airmode: a manoeuvre must not make the vehicle
+     climb): near full thrust the collective T/4b is lowered into the range roll/pitch leave; near zero
+     thrust roll/pitch are shrunk to the room the requested collective leaves. Only if no amount of yaw
+     makes (T, τ1, τ2) fit;
   3. yaw torque τ3 — given up first: scaled by the largest fraction k ∈ [0, 1] that fits (the yaw pattern
      (−1, +1, −1, +1) changes neither T nor τ1, τ2).
 """
@@ -89,7 +91,13 @@ def allocate(thrust_n: float, torque_nm, b: float, l: float, d: float, w2_max: f
             d13 *= scale
             d24 *= scale
             dm = half
-        c = min(max(c, dm), w2_max - dm)  # 2. shift the collective (thrust) into the room roll/pitch leave
+        if c < dm:  # 2a. near zero thrust: shrink roll/pitch to the room the requested collective leaves
+            scale = max(c, 0.0) / dm if dm > 0.0 else 0.0
+            d13 *= scale
+            d24 *= scale
+            c = max(c, 0.0)
+        else:  # 2b. near full thrust: lower the collective (thrust) to the room roll/pitch leave
+            c = min(c, w2_max - dm)
         base[0] = c - d13
         base[1] = c - d24
         base[2] = c + d13

@@ -1,0 +1,401 @@
+"""`quadsil up`: start one vehicle (simulator + autopilot for instance N) and keep it running until Ctrl-C.
+
+    quadsil up [--instance N] [--speed K] [--seed S] [--scenario NAME|FILE] [-- AUTOPILOT ARGS...]
+
+Starts ``python -m simulator`` and, once its HIL port is bound, ``python -m autopilot`` with the same
+``--instance --seed --hil-port --speed --control-rate`` (arguments after ``--`` go to the autopilot as they
+are), prints where a ground station connects, and waits for the HIL lockstep. Ctrl-C or SIGTERM stops both
+children by pid (SIGTERM, then SIGKILL after a grace period); when either child dies, that is reported within
+a second and the other one is stopped. By default a Zenoh router is hosted on tcp/127.0.0.1:7447 (or an
+existing one reused) so that the vehicle's telemetry has somewhere to go.
+
+:class:`VehicleProcesses` is the same thing as a context manager for tests and gcs scripts::
+
+    with VehicleProcesses(instance=1, speed=0) as v:   # started, lockstep established
+        ...                                            # fly it over 127.0.0.1:14541
+    # both processes stopped by pid, also when the body raised
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from quadsil_common import ports
+
+LOCKSTEP_MARKER = "lockstep established"  # simulator.hil.LOCKSTEP_MARKER (not imported: no numpy needed here)
+SIM_READY = re.compile(r"waiting for the autopilot|free-running")  # the simulator's HIL socket is bound
+REPO = Path(__file__).resolve().parents[1]
+
+
+_print_lock = threading.RLock()  # re-entrant: the signal handler may print while main holds it
+
+
+def say(line: str, file=None) -> None:
+    """One whole line to stdout (or ``file``), never interleaved with the children's echoed output."""
+    out = sys.stdout if file is None else file
+    with _print_lock:
+        out.write(line + "\n")
+        out.flush()
+
+
+class VehicleError(RuntimeError):
+    """A vehicle process could not be started, died, or never reached lockstep; the message says which."""
+
+
+class _Child:
+    """One child process, its output kept (last lines) and optionally echoed with a prefix."""
+
+    def __init__(self, name: str, cmd: list[str], echo: Callable[[str], None] | None, env: dict, cwd: Path):
+        self.name = name
+        self.cmd = cmd
+        self.lines: collections.deque[str] = collections.deque(maxlen=2000)
+        self.marker_seen: dict[str, threading.Event] = {}
+        self._patterns: list[tuple[re.Pattern, threading.Event]] = []
+        self._echo = echo
+        self.proc = subprocess.Popen(
+            cmd,
+            cwd=cwd,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            encoding="utf-8",
+            errors="replace",  # a stray byte must not kill the reader (the child would block on a full pipe)
+            bufsize=1,
+            start_new_session=True,  # the terminal's Ctrl-C reaches only us; we stop the children in order
+        )
+        self._reader = threading.Thread(target=self._read, name=f"{name}-output", daemon=True)
+
+    def watch(self, pattern: re.Pattern) -> threading.Event:
+        ev = threading.Event()
+        self._patterns.append((pattern, ev))
+        return ev
+
+    def start_reader(self) -> None:
+        self._reader.start()
+
+    def _read(self) -> None:
+        for raw in self.proc.stdout:
+            line = raw.rstrip("\n")
+            self.lines.append(line)
+            for pattern, ev in self._patterns:
+                if not ev.is_set() and pattern.search(line):
+                    ev.set()
+            if self._echo is not None:
+                try:
+                    self._echo(f"[{self.name}] {line}")
+                except Exception:  # noqa: BLE001 - keep draining the pipe whatever the echo does
+                    self._echo = None
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def returncode(self) -> int | None:
+        return self.proc.poll()
+
+    def signal(self, signum: int) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.send_signal(signum)  # by pid (Popen), never by name
+            except ProcessLookupError:
+                pass
+
+    def join_output(self, timeout_s: float = 2.0) -> None:
+        if self._reader.is_alive():
+            self._reader.join(timeout_s)
+
+    def tail(self, n: int = 10) -> str:
+        return "\n".join(list(self.lines)[-n:])
+
+
+def _describe(code: int | None) -> str:
+    if code is None:
+        return "running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+class VehicleProcesses:
+    """The simulator and the autopilot of one vehicle as child processes; always stopped by pid.
+
+    ``sim_cmd`` / ``autopilot_cmd`` replace the ``[python, -m, simulator|autopilot]`` prefix (tests use a fake
+    autopilot); the common options are appended to both. ``echo`` receives each output line prefixed with
+    ``[sim]`` / ``[autopilot]`` (None: keep quiet; the last lines are kept in ``.sim.lines``).
+    """
+
+    def __init__(
+        self,
+        instance: int = 0,
+        *,
+        seed: int | None = None,
+        scenario: str | None = None,
+        speed: float = 1.0,
+        control_rate_hz: float = 250.0,
+        physics_rate_hz: float | None = None,
+        hil_port: int | None = None,
+        sim_args: Sequence[str] = (),
+        autopilot_args: Sequence[str] = (),
+        sim_cmd: Sequence[str] | None = None,
+        autopilot_cmd: Sequence[str] | None = None,
+        echo: Callable[[str], None] | None = say,
+        start_timeout_s: float = 60.0,
+        lockstep_timeout_s: float = 60.0,
+        stop_timeout_s: float = 5.0,
+        wait_lockstep: bool = True,
+        env: dict | None = None,
+    ):
+        self.instance = instance
+        self.hil_port = ports.hil_port(instance) if hil_port is None else hil_port
+        self.speed = speed
+        self.start_timeout_s = start_timeout_s
+        self.lockstep_timeout_s = lockstep_timeout_s
+        self.stop_timeout_s = stop_timeout_s
+        self.wait_lockstep_on_enter = wait_lockstep
+        self.echo = echo
+        self.env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
+        common = [
+            "--instance", str(instance),
+            "--hil-port", str(self.hil_port),
+            "--control-rate", f"{control_rate_hz:g}",
+        ]
+        if seed is not None:
+            common += ["--seed", str(seed)]
+        # Only the simulator paces: the autopilot's clock is the simulator's time_usec, it takes no --speed.
+        sim = list(sim_cmd or [sys.executable, "-m", "simulator"]) + common + ["--speed", f"{speed:g}"]
+        if scenario is not None:
+            sim += ["--scenario", str(scenario)]
+        if physics_rate_hz is not None:
+            sim += ["--physics-rate", f"{physics_rate_hz:g}"]
+        self.sim_cmdline = sim + list(sim_args)
+        self.autopilot_cmdline = list(autopilot_cmd or [sys.executable, "-m", "autopilot"]) + common + list(
+            autopilot_args
+        )
+        self.sim: _Child | None = None
+        self.autopilot: _Child | None = None
+        self.exit_codes: dict[str, int | None] = {}  # of the last stop()
+        self._lockstep: threading.Event | None = None
+
+    # -- life cycle ---------------------------------------------------------------------------------------
+
+    def children(self) -> list[_Child]:
+        return [c for c in (self.sim, self.autopilot) if c is not None]
+
+    def start(self) -> None:
+        """Start the simulator, wait until its HIL port is bound, then start the autopilot."""
+        try:
+            self.sim = _Child("sim", self.sim_cmdline, self.echo, self.env, REPO)
+            ready = self.sim.watch(SIM_READY)
+            self._lockstep = self.sim.watch(re.compile(re.escape(LOCKSTEP_MARKER)))
+            self.sim.start_reader()
+            self._wait(ready, self.start_timeout_s, "the simulator to bind its HIL port")
+            self.autopilot = _Child("autopilot", self.autopilot_cmdline, self.echo, self.env, REPO)
+            self.autopilot.start_reader()
+        except BaseException:
+            self.stop()
+            raise
+
+    def wait_lockstep(self, timeout_s: float | None = None) -> None:
+        """Block until the simulator reports HIL lockstep (VehicleError if a child dies or on timeout)."""
+        if self._lockstep is None:
+            raise VehicleError("not started")
+        timeout_s = self.lockstep_timeout_s if timeout_s is None else timeout_s
+        self._wait(self._lockstep, timeout_s, "HIL lockstep")
+
+    def _wait(self, event: threading.Event, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not event.wait(0.05):
+            dead = self.dead()
+            if dead:
+                raise VehicleError(f"{dead} while waiting for {what}")
+            if time.monotonic() > deadline:
+                raise VehicleError(f"no {what} within {timeout_s:g} s")
+
+    def dead(self) -> str | None:
+        """A sentence about the first child that is no longer running, else None."""
+        for c in self.children():
+            code = c.returncode()
+            if code is not None:
+                c.join_output(0.5)
+                tail = c.tail(5)
+                return f"the {c.name} (pid {c.pid}) stopped: {_describe(code)}" + (
+                    f"; its last output:\n{tail}" if tail else ""
+                )
+        return None
+
+    def stop(self) -> dict[str, int | None]:
+        """SIGTERM to both children by pid, SIGKILL to any still alive after ``stop_timeout_s``; idempotent.
+
+        Returns each child's exit code (negative: killed by that signal)."""
+        children = self.children()
+        for c in reversed(children):  # autopilot first: the simulator then sees a clean end, not a crash
+            c.signal(signal.SIGTERM)
+        deadline = time.monotonic() + self.stop_timeout_s
+        for c in children:
+            try:
+                c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.signal(signal.SIGKILL)
+                c.proc.wait(timeout=5.0)
+        for c in children:
+            c.join_output()
+        self.exit_codes = {c.name: c.returncode() for c in children}
+        return self.exit_codes
+
+    def __enter__(self) -> VehicleProcesses:
+        self.start()
+        try:
+            if self.wait_lockstep_on_enter:
+                self.wait_lockstep()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+# -- quadsil up -------------------------------------------------------------------------------------------
+
+
+def connection_help(instance: int) -> str:
+    """Where ground stations and scripts connect to vehicle ``instance``."""
+    sysid = ports.system_id(instance)
+    api = ports.api_remote_port(instance)
+    gcs = ports.gcs_remote_port(instance)
+    return "\n".join(
+        [
+            f"vehicle {instance}: system id {sysid}, HIL on udp 127.0.0.1:{ports.hil_port(instance)}",
+            f"  QGroundControl : listens on udp {gcs} by default (the vehicle sends there): just start it",
+            f"  MAVSDK         : System().connect('udpin://127.0.0.1:{api}')",
+            f"  pymavlink      : mavutil.mavlink_connection('udpin:127.0.0.1:{api}')",
+            f"  MAVProxy       : mavproxy.py --master=udp:127.0.0.1:{gcs}  (instead of QGC: same port)",
+        ]
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="quadsil up",
+        description="Start a vehicle: simulator + autopilot for instance N, until Ctrl-C.",
+        epilog="Arguments after `--` are passed to the autopilot unchanged.",
+    )
+    p.add_argument("--instance", "-i", type=int, default=0, help="vehicle instance N (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="random seed for both processes")
+    p.add_argument("--scenario", default=None, help="scenario: paper, ground, payload_wind or a TOML file")
+    p.add_argument("--speed", type=float, default=1.0, help="0 = as fast as possible, 1 = real time")
+    p.add_argument("--control-rate", type=float, default=250.0, help="HIL/control rate, Hz (default 250)")
+    p.add_argument("--physics-rate", type=float, default=None, help="physics rate, Hz (default 1000)")
+    p.add_argument("--hil-port", type=int, default=None, help="HIL UDP port (default 4560+N)")
+    p.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
+                   help="extra simulator argument (repeatable), e.g. --sim-arg=--batch-set")
+    p.add_argument("--zenoh", action=argparse.BooleanOptionalAction, default=True,
+                   help="host (or reuse) the Zenoh router on tcp/127.0.0.1:7447 (default: yes)")
+    p.add_argument("--lockstep-timeout", type=float, default=60.0,
+                   help="seconds to wait for the HIL lockstep before giving up (default 60)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    extra: list[str] = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, extra = argv[:i], argv[i + 1:]
+    args = build_parser().parse_args(argv)
+    if args.instance < 0:
+        say("quadsil up: --instance must be >= 0", file=sys.stderr)
+        return 2
+
+    stopping = {"signal": None}
+
+    def on_signal(signum, _frame):
+        if stopping["signal"] is None:
+            stopping["signal"] = signal.Signals(signum).name
+            raise KeyboardInterrupt  # unwinds to the `with` below, which stops both children by pid
+        say("quadsil up: stopping, please wait")
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    router = None
+    vehicle = None
+    rc = 0
+    try:
+        sim_args = list(args.sim_arg)
+        ap_args = []
+        if args.zenoh:
+            router = _start_router()
+        if router is not None:
+            ap_args = ["--zenoh", router.endpoint]  # the simulator is a client of 127.0.0.1:7447 by default
+        else:
+            sim_args = ["--telemetry-rate", "0", *sim_args]
+        say(connection_help(args.instance))
+        vehicle = VehicleProcesses(
+            args.instance,
+            seed=args.seed,
+            scenario=args.scenario,
+            speed=args.speed,
+            control_rate_hz=args.control_rate,
+            physics_rate_hz=args.physics_rate,
+            hil_port=args.hil_port,
+            sim_args=sim_args,
+            autopilot_args=ap_args + extra,  # extras last: they win over ours
+            lockstep_timeout_s=args.lockstep_timeout,
+        )
+        with vehicle:
+            say(f"quadsil up: vehicle {args.instance} ready (HIL lockstep established); Ctrl-C stops it")
+            while True:
+                dead = vehicle.dead()
+                if dead:
+                    say(f"quadsil up: {dead}\nquadsil up: stopping the other process")
+                    rc = 1
+                    break
+                time.sleep(0.2)
+    except KeyboardInterrupt:
+        codes = ", ".join(f"{k} {_describe(v)}" for k, v in getattr(vehicle, "exit_codes", {}).items())
+        say(f"quadsil up: {stopping['signal'] or 'SIGINT'}: vehicle stopped ({codes})")
+    except VehicleError as e:
+        say(f"quadsil up: {e}", file=sys.stderr)
+        rc = 1
+    finally:
+        if router is not None:
+            router.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return rc
+
+
+def _start_router():
+    """The Zenoh router of the default deployment; telemetry is optional, so failures only warn."""
+    try:
+        from gcs_scripts.zenoh_router import RouterError, start_router
+    except ImportError as e:
+        say(f"quadsil up: no Zenoh router ({e}); telemetry off")
+        return None
+    try:
+        router = start_router()
+    except RouterError as e:
+        say(f"quadsil up: no Zenoh router ({e}); telemetry off")
+        return None
+    where = "reusing the" if router.reused else "hosting a"
+    say(f"quadsil up: {where} Zenoh router on {router.endpoint}")
+    return router
+
+
+if __name__ == "__main__":
+    sys.exit(main())

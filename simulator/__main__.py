@@ -1,0 +1,178 @@
+"""``python -m simulator`` / ``quadsil-sim``: the simulator process of one vehicle (instance N).
+
+Binds UDP 127.0.0.1:4560+N for the HIL link (lockstep with the autopilot, see :mod:`simulator.hil`), flies a
+scenario (built-in name or TOML file) and publishes ground truth and motor states on Zenoh when
+``quadsil_common.telemetry`` is available. Exit codes: 0 = duration reached or stopped by SIGINT/SIGTERM,
+1 = cannot start (bad scenario, port taken), 2 = bad arguments, 3 = autopilot lost.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import signal
+import sys
+
+import numpy as np
+
+from quadsil_common import ports
+
+USEC_PER_S = 1_000_000
+
+
+def _positive_rate(text: str) -> float:
+    v = float(text)
+    if not v > 0 or v != v:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def _non_negative(text: str) -> float:
+    v = float(text)
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="quadsil-sim",
+        description="quadsil simulator: the paper's quadrotor and DC motors, HIL link to the autopilot.",
+        epilog="Binds 127.0.0.1 only and never sends HEARTBEAT. Stop it with Ctrl-C or SIGTERM.",
+    )
+    p.add_argument("--instance", "-i", type=int, default=0, help="instance N (sysid 1+N, port 4560+N)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    p.add_argument("--scenario", default="ground",
+                   help="built-in name (paper, ground, payload_wind) or a TOML file (default: ground)")
+    p.add_argument("--physics-rate", type=_positive_rate, default=1000.0, help="physics step rate, Hz")
+    p.add_argument("--control-rate", type=_positive_rate, default=250.0,
+                   help="HIL exchange rate, Hz (must divide the physics rate)")
+    p.add_argument("--speed", type=_non_negative, default=1.0,
+                   help="0 = as fast as possible, 1 = real time, k = k× real time "
+                        "(before lockstep, speed 0 free-runs at real time)")
+    p.add_argument("--hil-port", type=int, default=None, help="UDP port to bind (default 4560+N)")
+    p.add_argument("--duration", type=_positive_rate, default=None, help="simulated seconds, then exit")
+    p.add_argument("--timeout", type=_positive_rate, default=5.0,
+                   help="wall seconds without an autopilot answer before it counts as lost")
+    p.add_argument("--resend-ms", type=_positive_rate, default=20.0,
+                   help="wall ms without an answer before the same HIL_SENSOR set is sent again")
+    p.add_argument("--on-lost", choices=("exit", "freerun"), default="exit",
+                   help="when the autopilot is lost: exit with code 3 (default) or free-run with motors off")
+    p.add_argument("--wait-for-autopilot", action=argparse.BooleanOptionalAction, default=True,
+                   help="keep the world paused at t=0 until the autopilot's first datagram (default: yes)")
+    p.add_argument("--batch-set", action="store_true",
+                   help="send each HIL set as one datagram of concatenated MAVLink frames")
+    p.add_argument("--gps-rate", type=_positive_rate, default=10.0, help="HIL_GPS rate, Hz")
+    p.add_argument("--telemetry-rate", type=_non_negative, default=50.0,
+                   help="Zenoh 'state'/'motors' rate, Hz of simulated time (0 = no telemetry)")
+    p.add_argument("--zenoh-config", default=None,
+                   help="Zenoh JSON5 config file (default: client of tcp/127.0.0.1:7447)")
+    return p
+
+
+def _check_rates(args, parser) -> tuple[float, float]:
+    """(physics_dt_s, control_period_s), both whole µs, the physics step dividing the control period."""
+    phys_us = USEC_PER_S / args.physics_rate
+    ctrl_us = USEC_PER_S / args.control_rate
+    if abs(phys_us - round(phys_us)) > 1e-6 or round(phys_us) < 1:
+        parser.error(f"--physics-rate {args.physics_rate:g} Hz does not give a whole number of µs per step")
+    if abs(ctrl_us - round(ctrl_us)) > 1e-6:
+        parser.error(f"--control-rate {args.control_rate:g} Hz does not give a whole number of µs per period")
+    if round(ctrl_us) % round(phys_us):
+        parser.error(
+            f"--control-rate {args.control_rate:g} Hz must divide --physics-rate {args.physics_rate:g} Hz"
+        )
+    return round(phys_us) / USEC_PER_S, round(ctrl_us) / USEC_PER_S
+
+
+def _telemetry(args, sysid: int):
+    """(publish callable or None, closer) — telemetry is optional and never fatal."""
+    if args.telemetry_rate == 0:
+        return None, lambda: None
+    try:
+        from quadsil_common.telemetry import TelemetryPublisher  # imports zenoh
+    except ImportError as e:
+        print(f"quadsil-sim: telemetry off ({e})", flush=True)
+        return None, lambda: None
+    try:
+        pub = TelemetryPublisher(sysid, args.zenoh_config)
+    except Exception as e:  # noqa: BLE001 - a bad Zenoh config must not stop the simulator
+        print(f"quadsil-sim: telemetry off ({e})", flush=True)
+        return None, lambda: None
+    return pub.publish, pub.close
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.instance < 0:
+        parser.error("--instance must be >= 0")
+    physics_dt_s, period_s = _check_rates(args, parser)
+    hil_port = ports.hil_port(args.instance) if args.hil_port is None else args.hil_port
+    sysid = ports.system_id(args.instance)
+
+    # Heavy imports after argument parsing, so that --help is instant.
+    from simulator.hil import HilConfig, HilSimulator, open_hil_socket
+    from simulator.scenario import Plant, load_scenario
+    from simulator.sensors import SensorModel, sensor_rng
+
+    try:
+        scenario = load_scenario(args.scenario)
+        changes = {"physics_dt_s": physics_dt_s}
+        if args.seed is not None:
+            changes["seed"] = args.seed
+        scenario = dataclasses.replace(scenario, **changes)
+        config = HilConfig(
+            sysid=sysid,
+            control_rate_hz=args.control_rate,
+            speed=args.speed,
+            resend_timeout_s=args.resend_ms / 1000.0,
+            lost_timeout_s=args.timeout,
+            on_lost=args.on_lost,
+            duration_s=args.duration,
+            wait_for_autopilot=args.wait_for_autopilot,
+            gps_rate_hz=args.gps_rate,
+            publish_rate_hz=args.telemetry_rate,
+            batch_set=args.batch_set,
+        )
+        plant = Plant(scenario)
+    except ValueError as e:
+        print(f"quadsil-sim: {e}", file=sys.stderr, flush=True)
+        return 1
+    # Compile (or load from numba's cache) the plant's jitted code on a throwaway copy, not in the first step.
+    warm = copy.deepcopy(plant)
+    warm.advance(np.zeros(4), period_s)
+    warm.truth()
+
+    try:
+        sock = open_hil_socket(hil_port)
+    except OSError as e:
+        print(f"quadsil-sim: {e.strerror} (another simulator for instance {args.instance}?)", file=sys.stderr)
+        return 1
+    publish, close_telemetry = _telemetry(args, sysid)
+    sim = HilSimulator(plant, SensorModel(sensor_rng(scenario.seed)), sock, config, publish=publish)
+
+    def on_signal(signum, _frame):
+        sim.stop(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    speed = "as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
+    print(
+        f"quadsil-sim: instance {args.instance} (system {sysid}), scenario {scenario.name!r}, "
+        f"seed {scenario.seed}, physics {args.physics_rate:g} Hz, control {args.control_rate:g} Hz, {speed}",
+        flush=True,
+    )
+    try:
+        status = sim.run()
+    finally:
+        sock.close()
+        close_telemetry()
+    reason = f" ({sim.stop_reason})" if sim.stop_reason else ""
+    print(f"quadsil-sim: {sim.stats.summary(status, plant.time_usec / USEC_PER_S)}{reason}", flush=True)
+    return status.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

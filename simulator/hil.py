@@ -1,0 +1,636 @@
+"""The HIL link, simulator side: sensors out, motor commands in, in lockstep with the autopilot (PX4-style).
+
+One UDP socket bound on 127.0.0.1 (4560+N). Each control period at simulated time ``t`` the simulator sends
+one *set* of datagrams, one MAVLink 2 message each, all with ``time_usec = t``::
+
+    HIL_SENSOR (fields_updated 0x1FFF)  [HIL_GPS, at 10 Hz]  HIL_STATE_QUATERNION  ODOMETRY
+
+ODOMETRY, the autopilot's ground-truth state source, always comes last: an autopilot that has read the
+ODOMETRY of ``t`` has the whole set. With ``batch_set`` the set travels as one datagram of concatenated
+frames (legal MAVLink over UDP, one syscall instead of four, and a set is then lost whole or not at all).
+In lockstep the simulator then waits for ``HIL_ACTUATOR_CONTROLS`` with the same ``time_usec`` (``flags``
+bit 0 = lockstep), applies ``controls[0..3]`` (motors 1..4, fraction of ``v_max``; all 0 unless ``mode`` has
+the armed bit), integrates one control period and sends the next set.
+
+States of the link:
+
+- *waiting* (default, ``wait_for_autopilot``): the world is paused at t = 0 until the first valid MAVLink
+  datagram arrives; its sender becomes the peer. Starting paused makes a SIL flight start at t = 0 like the
+  in-process loop (same seed, same flight) and keeps an airborne start from falling while the autopilot boots.
+- *free-run*: sets are sent to the peer (once known) and the plant advances with motors off, paced at
+  ``speed`` (real time when speed is 0, so that the autopilot can join), until the first actuator message
+  with the lockstep flag. An autopilot that answers without the flag is flown without lockstep: its latest
+  controls are applied.
+- *lockstep*: exactly one control period per answered set. No answer within ``resend_timeout_s`` (wall): the
+  same set (same bytes, same ``time_usec``) is sent again and counted. Answers whose ``time_usec`` is not the
+  pending one are stale: ignored and counted (an autopilot answering a resent set twice produces one). No
+  answer at all for ``lost_timeout_s``: "autopilot lost", then exit (``on_lost="exit"``, the default, so that
+  the launcher or a supervisor sees it) or back to free-run (``on_lost="freerun"``).
+
+Datagrams that are not MAVLink (or fail their CRC) are counted as bad and ignored; other MAVLink messages
+(HEARTBEAT, COMMAND_LONG, ...) only serve to learn the peer. The simulator never sends HEARTBEAT: it must not
+look like a vehicle. It speaks as system 1+N, component ``MAV_COMP_ID_IMU`` (200), as PX4's Gazebo plugin.
+
+The hot path packs frames straight from values (:class:`FramePacker`, byte-identical to pymavlink's codec,
+~3 µs a frame) and keeps timing counters per phase (physics, sensors, encoding, send, wait for
+the answer, pacing), see :class:`HilStats`.
+Telemetry leaves through an optional ``publish(topic, record)`` callable (``quadsil_common.telemetry``),
+decimated on simulated time; it must not block.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import socket
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from quadsil_common.geo import Origin, ned_to_geodetic
+from quadsil_common.mav import mavlink, new_codec
+from quadsil_common.ports import LOCALHOST
+from simulator.pacing import Pacer
+from simulator.sensors import HIL_SENSOR_ALL_FIELDS, SensorModel
+
+SIM_COMPONENT_ID = mavlink.MAV_COMP_ID_IMU  # 200, not an autopilot (as PX4-SITL_gazebo's mavlink_interface)
+LOCKSTEP_MARKER = "lockstep established"  # printed once; the launcher waits for this text
+USEC_PER_S = 1_000_000
+G_MG = 9.80665 / 1000.0  # m/s² per milli-g (HIL_STATE_QUATERNION accelerations)
+NAN21 = [math.nan] * 21  # ODOMETRY covariances: NaN in the first element = unknown (MAVLink spec)
+_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+_LOCKSTEP = mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+_MSG_ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+
+
+class ExitStatus(enum.Enum):
+    """Why :meth:`HilSimulator.run` returned, with the process exit code."""
+
+    DURATION_REACHED = "duration reached"
+    STOPPED = "stopped"  # SIGINT/SIGTERM or stop(): a clean, requested stop
+    AUTOPILOT_LOST = "autopilot lost"
+
+    @property
+    def exit_code(self) -> int:
+        return 3 if self is ExitStatus.AUTOPILOT_LOST else 0
+
+
+class Mode(enum.Enum):
+    WAITING = "waiting for the autopilot"
+    FREE_RUN = "free-running"
+    LOCKSTEP = "lockstep"
+
+
+@dataclass(frozen=True)
+class HilConfig:
+    """Link and loop settings (the CLI's options)."""
+
+    sysid: int = 1
+    compid: int = SIM_COMPONENT_ID
+    control_rate_hz: float = 250.0
+    speed: float = 1.0  # 0 = as fast as possible, k = k× real time
+    resend_timeout_s: float = 0.02
+    lost_timeout_s: float = 5.0
+    on_lost: str = "exit"  # "exit" or "freerun"
+    duration_s: float | None = None  # simulated seconds, then stop
+    wait_for_autopilot: bool = True
+    gps_rate_hz: float = 10.0
+    publish_rate_hz: float = 50.0  # simulated-time rate of the 'state' and 'motors' records; 0 = off
+    batch_set: bool = False  # the whole set in one datagram (one sendto; the peer must parse every message)
+    origin: Origin = Origin()
+
+    def __post_init__(self):
+        period_us = USEC_PER_S / self.control_rate_hz if self.control_rate_hz > 0 else 0
+        if not (period_us >= 1 and abs(period_us - round(period_us)) < 1e-6):
+            raise ValueError(f"control rate {self.control_rate_hz} Hz must give a whole number of µs")
+        if not (self.speed >= 0 and math.isfinite(self.speed)):
+            raise ValueError(f"speed must be a finite number >= 0, got {self.speed!r}")
+        if not self.resend_timeout_s > 0 or not self.lost_timeout_s > 0:
+            raise ValueError("resend and lost timeouts must be > 0")
+        if self.on_lost not in ("exit", "freerun"):
+            raise ValueError(f"on_lost must be 'exit' or 'freerun', got {self.on_lost!r}")
+        if not self.gps_rate_hz > 0:
+            raise ValueError(f"GPS rate must be > 0, got {self.gps_rate_hz!r}")
+
+    @property
+    def period_usec(self) -> int:
+        return round(USEC_PER_S / self.control_rate_hz)
+
+
+@dataclass
+class HilStats:
+    """Counters and wall-time totals of one run (the summary line and the benchmarks read them)."""
+
+    lockstep_steps: int = 0  # control periods advanced on an answered set
+    free_run_steps: int = 0  # periods advanced without waiting (before lockstep, or a non-lockstep peer)
+    sets_sent: int = 0
+    resends: int = 0
+    stale: int = 0  # actuator messages with a time_usec other than the pending one
+    bad_packets: int = 0  # datagrams (or trailing bytes) that are not valid MAVLink
+    other_messages: int = 0  # valid MAVLink that is not HIL_ACTUATOR_CONTROLS
+    send_errors: int = 0
+    lost: int = 0
+    publish_errors: int = 0
+    physics_s: float = 0.0  # plant.advance + plant.truth
+    sensors_s: float = 0.0  # sensor models
+    encode_s: float = 0.0  # filling and packing the messages
+    send_s: float = 0.0  # sendto of the set (and resends)
+    wait_s: float = 0.0  # waiting for and decoding the answer (lockstep) / polling (free-run)
+    pace_s: float = 0.0  # sleeping until the next deadline
+    wall_start_s: float = 0.0
+    wall_end_s: float = 0.0
+    sim_start_usec: int = 0
+    sim_end_usec: int = 0
+    lockstep_since_usec: int | None = None
+    jitter_s: dict = field(default_factory=dict)  # wake-up lateness since the last mode change
+    pace_slips: int = 0  # times the pacing fell > 0.25 s behind and re-anchored
+
+    @property
+    def steps(self) -> int:
+        return self.lockstep_steps + self.free_run_steps
+
+    @property
+    def sim_s(self) -> float:
+        return (self.sim_end_usec - self.sim_start_usec) / USEC_PER_S
+
+    @property
+    def wall_s(self) -> float:
+        return self.wall_end_s - self.wall_start_s
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
+
+    def per_step_us(self) -> dict[str, float]:
+        """Mean µs per control period of each phase."""
+        n = max(self.steps, 1)
+        phases = ("physics", "sensors", "encode", "send", "wait", "pace")
+        return {k: getattr(self, f"{k}_s") / n * 1e6 for k in phases}
+
+    def summary(self, status: ExitStatus, t_sim_s: float) -> str:
+        parts = [
+            f"{status.value} at t={t_sim_s:.3f} s",
+            f"wall {self.wall_s:.2f} s",
+            f"real-time factor {self.real_time_factor:.2f}",
+            f"lockstep steps {self.lockstep_steps}",
+            f"free-run steps {self.free_run_steps}",
+            f"resends {self.resends}",
+            f"stale {self.stale}",
+            f"bad packets {self.bad_packets}",
+        ]
+        if self.pace_slips:
+            parts.append(f"pace slips {self.pace_slips}")
+        if self.jitter_s.get("count"):
+            j = self.jitter_s
+            parts.append(f"jitter p99 {j['p99'] * 1e3:.3f} ms max {j['max'] * 1e3:.3f} ms")
+        return ", ".join(parts)
+
+
+def open_hil_socket(port: int) -> socket.socket:
+    """The simulator's HIL socket, bound on 127.0.0.1:``port`` (OSError with the port if taken)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((LOCALHOST, port))
+    except OSError as e:
+        sock.close()
+        raise OSError(e.errno, f"cannot bind udp {LOCALHOST}:{port}: {e.strerror}") from None
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    return sock
+
+
+def decode_datagram(codec, data: bytes) -> tuple[list, int]:
+    """(valid MAVLink messages, count of bad pieces) of one datagram; never raises.
+
+    A datagram is parsed on its own: a truncated frame is bad and does not leak into the next datagram.
+    """
+    bad = 0
+    try:
+        msgs = codec.parse_buffer(data) or []
+    except Exception:  # noqa: BLE001 - pymavlink raises many kinds on hostile input; a bad packet is not fatal
+        msgs = []
+        bad = 1
+    good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+    bad += len(msgs) - len(good)
+    if codec.buf_len() > 0:  # an incomplete frame left in the parser
+        bad += 1
+    codec.buf = bytearray()
+    codec.buf_index = 0
+    codec.expected_length = mavlink.HEADER_LEN_V1 + 2
+    return good, bad
+
+
+def motor_cmd_from(msg) -> np.ndarray:
+    """motors 1..4 command 0..1 of a HIL_ACTUATOR_CONTROLS: 0 unless armed; NaN → 0; clipped to [0, 1]."""
+    if not msg.mode & _ARMED:
+        return np.zeros(4)
+    c = msg.controls
+    return np.array([min(v, 1.0) if v > 0.0 else 0.0 for v in (c[0], c[1], c[2], c[3])])  # NaN > 0 is False
+
+
+class HilSimulator:
+    """The simulator process's loop: a plant, its sensors and the HIL socket.
+
+    ``plant``: a :class:`simulator.scenario.Plant` (``time_usec``, ``advance(cmd, duration_s)``, ``truth()``).
+    ``clock`` (wall, s) and ``sleep`` are injectable; ``publish(topic, record)`` is the telemetry hook;
+    ``log(line)`` prints status lines.
+    """
+
+    def __init__(
+        self,
+        plant,
+        sensors: SensorModel,
+        sock: socket.socket,
+        config: HilConfig,
+        publish: Callable[[str, dict], object] | None = None,
+        log: Callable[[str], None] | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
+        self.plant = plant
+        self.sensors = sensors
+        self.sock = sock
+        self.cfg = config
+        self.publish = publish
+        self.log = log or (lambda line: print(f"quadsil-sim: {line}", flush=True))
+        self.clock = clock
+        self.stats = HilStats()
+        self.mode = Mode.WAITING if config.wait_for_autopilot else Mode.FREE_RUN
+        self.peer: tuple[str, int] | None = None
+        self.tx = new_codec(config.sysid, config.compid)
+        self.rx = new_codec(config.sysid, config.compid)
+        self.period_usec = config.period_usec
+        self.period_s = self.period_usec / USEC_PER_S
+        self.gps_period_usec = round(USEC_PER_S / config.gps_rate_hz)
+        rate = config.publish_rate_hz
+        self.publish_period_usec = round(USEC_PER_S / rate) if rate > 0 else 0
+        self.pacer = Pacer(self.period_s, self._free_run_speed(), clock=clock, sleep=sleep)
+        self._stop_reason: str | None = None
+        self._free_cmd = np.zeros(4)  # in free-run: zero, or a non-lockstep autopilot's latest controls
+        self._zero_cmd = np.zeros(4)
+        self._set: list[bytes] = []
+        self._step = 0
+        self._next_gps_usec = 0
+        self._next_publish_usec = 0
+        self._warned_no_lockstep = False
+        self._build_messages()
+
+    # -- control ------------------------------------------------------------------------------------------
+
+    def stop(self, reason: str = "stop requested") -> None:
+        """Ask the loop to end after the current step (safe from a signal handler)."""
+        self._stop_reason = reason
+
+    @property
+    def stop_reason(self) -> str | None:
+        return self._stop_reason
+
+    def _free_run_speed(self) -> float:
+        return self.cfg.speed if self.cfg.speed > 0 else 1.0
+
+    def _enter(self, mode: Mode) -> None:
+        self.mode = mode
+        speed = self.cfg.speed if mode is Mode.LOCKSTEP else self._free_run_speed()
+        self.pacer.set_speed(speed, self._step)
+        self.pacer.reset_jitter()  # the statistics describe the current mode (lockstep, normally)
+
+    # -- messages -----------------------------------------------------------------------------------------
+
+    def _build_messages(self) -> None:
+        """One packer per message of the set: the hot path packs values straight into frames."""
+        tx = self.tx
+        self._p_sensor = FramePacker(mavlink.MAVLink_hil_sensor_message, tx)
+        self._p_gps = FramePacker(mavlink.MAVLink_hil_gps_message, tx)
+        self._p_hsq = FramePacker(mavlink.MAVLink_hil_state_quaternion_message, tx)
+        # ODOMETRY: the varying head (time .. yawspeed); covariances and ids never change: packed once.
+        self._p_odom = FramePacker(
+            mavlink.MAVLink_odometry_message,
+            tx,
+            head_format="<Qfff4fffffff",
+            tail=struct.pack(
+                "<21f21fBBBBb",
+                *NAN21,
+                *NAN21,
+                mavlink.MAV_FRAME_LOCAL_NED,
+                mavlink.MAV_FRAME_LOCAL_NED,  # child frame = the velocity's frame (MAVLink spec): NED
+                0,  # reset_counter
+                mavlink.MAV_ESTIMATOR_TYPE_NAIVE,  # ground truth: no estimator behind it
+                100,  # quality %
+            ),
+        )
+
+    def _make_set(self, tr) -> list[bytes]:
+        """Sensor models and packing of the set at ``tr.time_usec``."""
+        c0 = self.clock()
+        t_usec = tr.time_usec
+        p = tr.p_ned_m.tolist()
+        v = tr.v_ned_m_s.tolist()
+        q = tr.q_wxyz.tolist()
+        w = tr.omega_frd_rad_s.tolist()
+        f = tr.specific_force_frd_m_s2.tolist()
+        imu = self.sensors.imu(self.period_s, f, w, q, p)
+        gps = None
+        if t_usec >= self._next_gps_usec:
+            gps = self.sensors.gps(self.gps_period_usec / USEC_PER_S, p, v)
+            self._next_gps_usec += self.gps_period_usec
+            if self._next_gps_usec <= t_usec:  # after a jump in time: no burst of GPS fixes
+                self._next_gps_usec = t_usec + self.gps_period_usec
+        c1 = self.clock()
+
+        # Values in each message's wire order (pymavlink's ordered_fieldnames).
+        out = [self._p_sensor.pack(t_usec, *imu, HIL_SENSOR_ALL_FIELDS, 0)]
+        if gps is not None:
+            g = gps
+            out.append(self._p_gps.pack(
+                t_usec, g.lat, g.lon, g.alt, g.eph, g.epv, g.vel, g.vn, g.ve, g.vd, g.cog, g.fix_type,
+                g.satellites_visible, 0, 0,  # id, yaw (0 = no heading)
+            ))
+        lat_deg, lon_deg, alt_m = ned_to_geodetic(self.cfg.origin, p[0], p[1], p[2])
+        speed_cm_s = min(65535, int(round(math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * 100.0)))
+        out.append(self._p_hsq.pack(
+            t_usec, *q, *w,
+            int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000.0)),
+            _i16(v[0] * 100.0), _i16(v[1] * 100.0), _i16(v[2] * 100.0),
+            speed_cm_s, speed_cm_s,  # ind/true airspeed: no wind velocity field, airspeed = ground speed
+            _i16(f[0] / G_MG), _i16(f[1] / G_MG), _i16(f[2] / G_MG),  # specific force FRD, mG
+        ))
+        # Position and velocity NED (docs/contracts.md: the autopilot's state source), q, body rates.
+        out.append(self._p_odom.pack(t_usec, *p, *q, *v, *w))
+        if self.cfg.batch_set:
+            out = [b"".join(out)]
+        c2 = self.clock()
+        self.stats.sensors_s += c1 - c0
+        self.stats.encode_s += c2 - c1
+        return out
+
+    def _send_set(self) -> None:
+        c0 = self.clock()
+        for buf in self._set:
+            try:
+                self.sock.sendto(buf, self.peer)
+            except OSError:  # e.g. ICMP port unreachable reported on a previous send: the peer is gone
+                self.stats.send_errors += 1
+        self.stats.send_s += self.clock() - c0
+
+    # -- receiving ----------------------------------------------------------------------------------------
+
+    def _recv(self, timeout_s: float) -> list:
+        """Valid messages of the next datagram within ``timeout_s`` ([] if none); learns the peer."""
+        try:
+            self.sock.settimeout(max(timeout_s, 0.0))
+            data, addr = self.sock.recvfrom(65535)
+        except (TimeoutError, BlockingIOError, InterruptedError):
+            return []
+        except OSError:  # ConnectionRefused after sending to a closed port: nothing to read
+            return []
+        msgs, bad = decode_datagram(self.rx, data)
+        self.stats.bad_packets += bad
+        if msgs and addr != self.peer:
+            if self.peer is None:
+                self.log(
+                    f"autopilot heard from {addr[0]}:{addr[1]} (system {msgs[0].get_srcSystem()}); "
+                    "free-running until its first HIL_ACTUATOR_CONTROLS"
+                )
+            else:
+                self.log(f"autopilot address changed {self.peer[0]}:{self.peer[1]} -> {addr[0]}:{addr[1]}")
+            self.peer = addr
+        return msgs
+
+    def _actuators(self, msgs) -> list:
+        out = []
+        for m in msgs:
+            if m.get_msgId() == _MSG_ACTUATORS:
+                out.append(m)
+            else:
+                self.stats.other_messages += 1
+        return out
+
+    def _lockstep_established(self, t_usec: int) -> None:
+        self.stats.lockstep_since_usec = t_usec
+        self.log(f"{LOCKSTEP_MARKER} with {self.peer[0]}:{self.peer[1]} at t={t_usec / USEC_PER_S:.3f} s")
+
+    def _non_lockstep(self, msg) -> np.ndarray:
+        if not self._warned_no_lockstep:
+            self._warned_no_lockstep = True
+            self.log("autopilot answers without the lockstep flag: flying without lockstep")
+        self._free_cmd = motor_cmd_from(msg)
+        if self.mode is not Mode.FREE_RUN:
+            self._enter(Mode.FREE_RUN)
+        return self._free_cmd
+
+    def _await_answer(self, t_usec: int) -> np.ndarray | None:
+        """Lockstep: the motor command answering the set of ``t_usec``; None if the autopilot is lost or a
+        stop was requested. Resends the set after each ``resend_timeout_s`` without an answer."""
+        cfg, clock = self.cfg, self.clock
+        t_first = t_sent = clock()
+        lost_at = t_first + cfg.lost_timeout_s
+        resend_cost_s = 0.0  # resends count as send time, not wait time
+        try:
+            while self._stop_reason is None:
+                now = clock()
+                if now >= lost_at:
+                    self.stats.lost += 1
+                    self.log(
+                        f"autopilot lost: no HIL_ACTUATOR_CONTROLS for {cfg.lost_timeout_s:.1f} s "
+                        f"(waiting for the answer to t={t_usec / USEC_PER_S:.3f} s, "
+                        f"{self.stats.resends} resends so far)"
+                    )
+                    return None
+                resend_at = t_sent + cfg.resend_timeout_s
+                if now >= resend_at:
+                    self._send_set()
+                    self.stats.resends += 1
+                    t_sent = clock()
+                    resend_cost_s += t_sent - now
+                    continue
+                for m in self._actuators(self._recv(min(resend_at, lost_at) - now)):
+                    if not m.flags & _LOCKSTEP:
+                        return self._non_lockstep(m)
+                    if m.time_usec == t_usec:
+                        return motor_cmd_from(m)
+                    self.stats.stale += 1
+            return None
+        finally:
+            self.stats.wait_s += clock() - t_first - resend_cost_s
+
+    def _poll_free_run(self, t_usec: int) -> np.ndarray | None:
+        """Free-run: read datagrams until shortly before the next deadline; the first lockstep answer switches
+        to lockstep (for this very set if it answers it, else by waiting for the answer to this set)."""
+        c0 = self.clock()
+        deadline = self.pacer.deadline_s(self._step + 1) - 1.5e-3  # socket timeouts round up to whole ms
+        cmd = None
+        await_this_set = False
+        while self._stop_reason is None and cmd is None and not await_this_set:
+            for m in self._actuators(self._recv(deadline - self.clock())):
+                if not m.flags & _LOCKSTEP:
+                    self._non_lockstep(m)
+                    continue
+                self._enter(Mode.LOCKSTEP)
+                self._lockstep_established(t_usec)
+                if m.time_usec == t_usec:
+                    cmd = motor_cmd_from(m)
+                else:
+                    self.stats.stale += 1  # the answer to an earlier set: wait for the one to this set
+                    await_this_set = True
+                break
+            if self.clock() >= deadline:
+                break
+        self.stats.wait_s += self.clock() - c0
+        if await_this_set:
+            return self._await_answer(t_usec)
+        if cmd is None:
+            cmd = self._free_cmd
+        return cmd
+
+    def _wait_for_peer(self) -> bool:
+        port = self.sock.getsockname()[1]
+        self.log(f"waiting for the autopilot on udp {LOCALHOST}:{port} (world paused at t=0)")
+        while self._stop_reason is None:
+            self._recv(0.1)
+            if self.peer is not None:
+                return True
+        return False
+
+    # -- the loop -----------------------------------------------------------------------------------------
+
+    def _publish(self, tr, cmd: np.ndarray) -> None:
+        t_s = tr.time_usec / USEC_PER_S
+        try:
+            self.publish(
+                "state",
+                {
+                    "t_s": t_s,
+                    "time_usec": tr.time_usec,
+                    "p_ned_m": tr.p_ned_m.tolist(),
+                    "v_ned_m_s": tr.v_ned_m_s.tolist(),
+                    "q_wxyz": tr.q_wxyz.tolist(),
+                    "euler_rad": tr.euler_rad.tolist(),
+                    "omega_frd_rad_s": tr.omega_frd_rad_s.tolist(),
+                    "specific_force_frd_m_s2": tr.specific_force_frd_m_s2.tolist(),
+                    "landed": bool(tr.landed),
+                    "crashed": bool(tr.crashed),
+                    "link": self.mode.name.lower(),
+                },
+            )
+            self.publish(
+                "motors",
+                {
+                    "t_s": t_s,
+                    "motor_cmd_01": cmd.tolist(),
+                    "voltage_v": (cmd * self.plant.params.v_max_v).tolist(),
+                    "rotor_rad_s": tr.rotor_rad_s.tolist(),
+                },
+            )
+        except Exception:  # noqa: BLE001 - telemetry must never stop the simulation
+            self.stats.publish_errors += 1
+
+    def run(self) -> ExitStatus:
+        """Run until the duration is reached, a stop is requested or the autopilot is lost."""
+        cfg, st, plant, clock = self.cfg, self.stats, self.plant, self.clock
+        duration_usec = None if cfg.duration_s is None else round(cfg.duration_s * USEC_PER_S)
+        st.wall_start_s = clock()
+        st.sim_start_usec = plant.time_usec
+        self._next_gps_usec = self._next_publish_usec = plant.time_usec
+        status = ExitStatus.STOPPED
+        if self.mode is Mode.WAITING and not self._wait_for_peer():
+            return self._finish(status)
+        if self.mode is Mode.FREE_RUN:
+            port = self.sock.getsockname()[1]
+            self.log(f"free-running from t=0 with motors off; HIL on udp {LOCALHOST}:{port}")
+        st.wall_start_s = clock()  # the world starts now
+        self._enter(Mode.FREE_RUN)
+        while True:
+            if self._stop_reason is not None:
+                status = ExitStatus.STOPPED
+                break
+            if duration_usec is not None and plant.time_usec >= duration_usec:
+                status = ExitStatus.DURATION_REACHED
+                break
+            c0 = clock()
+            tr = plant.truth()
+            st.physics_s += clock() - c0
+            t_usec = tr.time_usec
+            self._set = self._make_set(tr)
+            if self.peer is not None:
+                self._send_set()
+                st.sets_sent += 1
+            lockstep = self.mode is Mode.LOCKSTEP
+            cmd = self._await_answer(t_usec) if lockstep else self._poll_free_run(t_usec)
+            if cmd is None:  # stop requested, or the autopilot is lost
+                if self._stop_reason is not None:
+                    continue
+                if cfg.on_lost == "exit":
+                    status = ExitStatus.AUTOPILOT_LOST
+                    break
+                self.log("back to free-run with motors off until the autopilot answers again")
+                self._free_cmd = self._zero_cmd
+                self._enter(Mode.FREE_RUN)
+                cmd = self._free_cmd
+            if self.mode is Mode.LOCKSTEP:
+                st.lockstep_steps += 1
+            else:
+                st.free_run_steps += 1
+            if self.publish is not None and self.publish_period_usec and t_usec >= self._next_publish_usec:
+                self._publish(tr, cmd)
+                self._next_publish_usec += self.publish_period_usec
+                if self._next_publish_usec <= t_usec:
+                    self._next_publish_usec = t_usec + self.publish_period_usec
+            c0 = clock()
+            plant.advance(cmd, self.period_s)
+            c1 = clock()
+            st.physics_s += c1 - c0
+            self._step += 1
+            self.pacer.wait(self._step)
+            st.pace_s += clock() - c1
+        return self._finish(status)
+
+    def _finish(self, status: ExitStatus) -> ExitStatus:
+        st = self.stats
+        st.wall_end_s = self.clock()
+        st.sim_end_usec = self.plant.time_usec
+        st.jitter_s = self.pacer.jitter_stats_s()
+        st.pace_slips = self.pacer.slips
+        return status
+
+
+class FramePacker:
+    """MAVLink 2 frames of one message type packed straight from values in wire order; byte-identical to
+    pymavlink's ``msg.pack(codec)`` (trailing zeros trimmed, CRC with crc_extra), and it counts ``codec.seq``.
+
+    ~3 µs per frame instead of ~5–15 µs for pymavlink's message objects. ``head_format`` + constant ``tail``
+    let a message whose last fields never change (ODOMETRY's covariances) pack only the varying head.
+    """
+
+    def __init__(self, msg_cls, codec, head_format: str | None = None, tail: bytes = b""):
+        self._struct = struct.Struct(head_format or msg_cls.unpacker.format)
+        self._tail = tail
+        self._codec = codec
+        msgid = msg_cls.id
+        self._ids = bytes(
+            (codec.srcSystem, codec.srcComponent, msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)
+        )
+        self._crc_extra = bytes((msg_cls.crc_extra,))
+
+    def pack(self, *values) -> bytes:
+        payload = (self._struct.pack(*values) + self._tail).rstrip(b"\0") or b"\0"  # MAVLink 2 truncation
+        codec = self._codec
+        seq = codec.seq
+        codec.seq = (seq + 1) & 0xFF
+        frame = bytes((mavlink.PROTOCOL_MARKER_V2, len(payload), 0, 0, seq)) + self._ids + payload
+        return frame + _crc16(frame[1:] + self._crc_extra).to_bytes(2, "little")
+
+
+def _crc16(data: bytes) -> int:
+    """CRC-16/MCRF4XX of MAVLink (fastcrc when pymavlink has it, else pymavlink's own)."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(data)
+    return mavlink.x25crc(data).crc
+
+
+_mcrf4xx = getattr(mavlink, "mcrf4xx", None)
+
+
+def _i16(v: float) -> int:
+    return max(-32768, min(32767, int(round(v))))

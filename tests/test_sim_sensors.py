@@ -1,0 +1,151 @@
+"""Sensor models: statistics at rest, ISA barometer, magnetometer rotated with the attitude, GPS geodesy round
+trip, seeded and separate random streams, truth never touched."""
+
+import math
+
+import numpy as np
+import pytest
+
+from quadsil_common.geo import Origin, geodetic_to_ned
+from simulator import dynamics as dyn
+from simulator.sensors import (
+    COG_UNKNOWN,
+    NO_NOISE,
+    SensorModel,
+    SensorNoise,
+    isa_altitude_m,
+    isa_pressure_pa,
+    sensor_rng,
+)
+
+G = 9.81
+DT_S = 0.004  # 250 Hz
+AT_REST = dict(specific_force_frd_m_s2=[0.0, 0.0, -G], omega_frd_rad_s=[0.0, 0.0, 0.0])
+
+
+def _imu(model, q=(1.0, 0.0, 0.0, 0.0), p=(0.0, 0.0, 0.0), f=(0.0, 0.0, -G), w=(0.0, 0.0, 0.0)):
+    return model.imu(DT_S, list(f), list(w), list(q), list(p))
+
+
+def test_accelerometer_and_gyro_at_rest_white_noise():
+    white_only = SensorNoise(accel_random_walk_m_s3_rthz=0.0, gyro_random_walk_rad_s2_rthz=0.0)
+    m = SensorModel(sensor_rng(1), white_only)
+    s = np.array([_imu(m)[:6] for _ in range(5000)])
+    acc, gyro = s[:, 0:3], s[:, 3:6]
+    # White noise σ = density / √Δt (PX4 iris values): 0.0294 m/s², 0.00295 rad/s at 250 Hz; mean to 3σ/√n.
+    sa, sg = 1.86e-3 / math.sqrt(DT_S), 1.8665e-4 / math.sqrt(DT_S)
+    np.testing.assert_allclose(acc.mean(axis=0), [0.0, 0.0, -G], atol=3 * sa / math.sqrt(5000))
+    np.testing.assert_allclose(gyro.mean(axis=0), [0.0, 0.0, 0.0], atol=3 * sg / math.sqrt(5000))
+    np.testing.assert_allclose(acc.std(axis=0), sa, rtol=0.05)
+    np.testing.assert_allclose(gyro.std(axis=0), sg, rtol=0.05)
+
+
+def test_accelerometer_and_gyro_at_rest_with_bias_walk():
+    """PX4's bias random walk: over 20 s the mean drifts by ~0.03 m/s² and ~2e-4 rad/s (1σ), no more."""
+    m = SensorModel(sensor_rng(1))
+    s = np.array([_imu(m)[:6] for _ in range(5000)])
+    np.testing.assert_allclose(s[:, 0:3].mean(axis=0), [0.0, 0.0, -G], atol=0.1)
+    np.testing.assert_allclose(s[:, 3:6].mean(axis=0), [0.0, 0.0, 0.0], atol=1e-3)
+
+
+def test_no_noise_is_exact():
+    m = SensorModel(sensor_rng(1), NO_NOISE)
+    s = _imu(m, p=(0.0, 0.0, -25.0), f=(0.1, -0.2, -9.0), w=(0.3, -0.4, 0.5))
+    assert (s.xacc, s.yacc, s.zacc) == (0.1, -0.2, -9.0)
+    assert (s.xgyro, s.ygyro, s.zgyro) == (0.3, -0.4, 0.5)
+    assert s.pressure_alt == pytest.approx(Origin().alt_amsl_m + 25.0, abs=1e-6)
+
+
+def test_barometer_altitude_follows_minus_z():
+    origin = Origin()
+    m = SensorModel(sensor_rng(2), origin=origin)
+    for z_ned_m in (0.0, -10.0, -100.0, 5.0):
+        s = [_imu(m, p=(3.0, 4.0, z_ned_m)) for _ in range(400)]
+        alt = np.mean([x.pressure_alt for x in s]) - origin.alt_amsl_m
+        assert alt == pytest.approx(-z_ned_m, abs=0.03)  # σ 1 Pa ≈ 0.08 m per sample
+        p_hpa = np.mean([x.abs_pressure for x in s])
+        assert p_hpa == pytest.approx(isa_pressure_pa(origin.alt_amsl_m - z_ned_m) / 100.0, abs=0.005)
+        assert s[0].temperature == pytest.approx(15.0 - 0.0065 * (origin.alt_amsl_m - z_ned_m), abs=1e-9)
+        assert s[0].diff_pressure == 0.0
+
+
+def test_isa_round_trip_and_sea_level():
+    assert isa_pressure_pa(0.0) == 101325.0
+    for h in (-100.0, 0.0, 488.0, 3000.0):
+        assert isa_altitude_m(isa_pressure_pa(h)) == pytest.approx(h, abs=1e-6)
+    assert isa_pressure_pa(488.0) / 100.0 == pytest.approx(955.8, abs=0.2)  # hPa at PX4's default home
+
+
+@pytest.mark.parametrize("psi_deg", [0.0, 90.0, -90.0, 180.0, 30.0])
+def test_magnetometer_rotates_with_yaw(psi_deg):
+    mn, me, md = 0.21, 0.015, 0.43
+    m = SensorModel(sensor_rng(3), NO_NOISE, mag_earth_ned_gauss=(mn, me, md))
+    psi = math.radians(psi_deg)
+    q = dyn.quat_from_euler(0.0, 0.0, psi)
+    s = _imu(m, q=q)
+    # Body x points along heading ψ: x = mn cos ψ + me sin ψ, y = −mn sin ψ + me cos ψ, z = md.
+    expected = (mn * math.cos(psi) + me * math.sin(psi), -mn * math.sin(psi) + me * math.cos(psi), md)
+    np.testing.assert_allclose((s.xmag, s.ymag, s.zmag), expected, atol=1e-12)
+
+
+def test_magnetometer_is_r_transpose_of_the_field_for_any_attitude():
+    field = np.array([0.21, 0.015, 0.43])
+    m = SensorModel(sensor_rng(3), NO_NOISE, mag_earth_ned_gauss=field)
+    q = dyn.quat_from_euler(0.3, -0.2, 1.1)
+    s = _imu(m, q=q)
+    np.testing.assert_allclose((s.xmag, s.ymag, s.zmag), dyn.rot_from_quat(q).T @ field, atol=1e-12)
+
+
+def test_gps_round_trip_through_geodesy():
+    origin = Origin()
+    m = SensorModel(sensor_rng(4), NO_NOISE, origin=origin)
+    p = (120.0, -45.0, -30.0)
+    v = (1.0, 1.0, -0.5)
+    g = m.gps(0.1, p, v)
+    n, e, d = geodetic_to_ned(origin, g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3)
+    np.testing.assert_allclose((n, e, d), p, atol=0.012)  # degE7 ≈ 1.1 cm
+    assert (g.vn, g.ve, g.vd) == (100, 100, -50)
+    assert g.vel == 141 and g.cog == 4500
+    assert (g.fix_type, g.satellites_visible, g.eph, g.epv) == (3, 10, 100, 100)
+    assert m.gps(0.1, p, (0.0, 0.0, 0.0)).cog == COG_UNKNOWN
+
+
+def test_gps_noise_is_px4_like():
+    m = SensorModel(sensor_rng(5))
+    fixes = [m.gps(0.1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for _ in range(3000)]
+    vn = np.array([f.vn for f in fixes]) / 100.0
+    assert vn.std() == pytest.approx(0.2 * math.sqrt(0.1), rel=0.15)  # 0.063 m/s
+    lat = np.array([f.lat for f in fixes]) * 1e-7
+    north_m = np.radians(lat - Origin().lat_deg) * 6371000.0
+    assert 0.05 < north_m.std() < 3.0  # Gauss-Markov wander, about a metre
+
+
+def test_same_seed_same_samples_and_streams_are_separate():
+    a = SensorModel(sensor_rng(7))
+    b = SensorModel(sensor_rng(7))
+    c = SensorModel(sensor_rng(8))
+    sa, sb, sc = _imu(a), _imu(b), _imu(c)
+    assert sa == sb and sa != sc
+    # The sensor stream is not the disturbance stream (the plant uses default_rng(seed)).
+    assert not np.array_equal(sensor_rng(7).standard_normal(8), np.random.default_rng(7).standard_normal(8))
+
+
+def test_truth_is_never_modified():
+    m = SensorModel(sensor_rng(9))
+    f = np.array([0.0, 0.0, -G])
+    w = np.array([0.1, 0.2, 0.3])
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    p = np.array([1.0, 2.0, -3.0])
+    v = np.array([0.5, 0.0, 0.0])
+    copies = [x.copy() for x in (f, w, q, p, v)]
+    m.imu(DT_S, f, w, q, p)
+    m.gps(0.1, p, v)
+    for x, c in zip((f, w, q, p, v), copies, strict=True):
+        np.testing.assert_array_equal(x, c)
+
+
+def test_rejects_bad_noise_and_rng():
+    with pytest.raises(ValueError, match="baro_sigma_pa"):
+        SensorNoise(baro_sigma_pa=-1.0)
+    with pytest.raises(TypeError, match="Generator"):
+        SensorModel(np.random.RandomState(0))
