@@ -4,6 +4,7 @@
     quadsil fly         upload a rectangular mission (or a mission file), fly it, report
     quadsil compare     fly the same mission once per controller type and compare
     quadsil paper       offline reproduction of the paper's case studies (table + figures)
+    quadsil paper-ablation  why the paper's gains fly as they do: one change at a time
     quadsil tune        fair tuning of every controller with the same optimizer and cost
     quadsil telemetry   live summary and recording of the Zenoh telemetry
     quadsil report      figures and metrics from a recording
@@ -20,6 +21,7 @@ COMMANDS = {
     "fly": "gcs_scripts.fly_rectangle",
     "compare": "gcs_scripts.compare",
     "paper": "gcs_scripts.paper",
+    "paper-ablation": "gcs_scripts.paper:ablation_main",
     "tune": "gcs_scripts.tune",
     "telemetry": "gcs_scripts.telemetry",
     "report": "gcs_scripts.report",
@@ -36,8 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     if cmd not in COMMANDS:
         print(f"quadsil: unknown command {cmd!r}; one of: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
-    module = importlib.import_module(COMMANDS[cmd])
-    return int(module.main(rest) or 0)
+    module_name, _, func = COMMANDS[cmd].partition(":")
+    module = importlib.import_module(module_name)
+    return int(getattr(module, func or "main")(rest) or 0)
 
 
 if __name__ == "__main__":

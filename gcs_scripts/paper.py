@@ -104,3 +104,38 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+# Evidence for the gap between the paper's gains and its claims: start from the `paper` adaptive preset and change
+# one thing at a time (then all together) on case study 2.
+ABLATION = (
+    ("paper preset as published", {}),
+    ("+ motor-lag compensation (MOT_LAG_COMP=1)", {"MOT_LAG_COMP": 1}),
+    ("+ boundary layer (SMC_PHI=0.5)", {"SMC_PHI": 0.5}),
+    ("+ faster filters (TD_R_ATT=400, TD_R_RATE=2000)", {"TD_R_ATT": 400.0, "TD_R_RATE": 2000.0}),
+    ("+ K1=8/K2=25 (attitude loop)", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0}),
+    ("+ K1/K2 and faster filters", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0,
+                                    "TD_R_ATT": 400.0, "TD_R_RATE": 2000.0}),
+    ("+ K1/K2, faster filters, motor-lag compensation", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0,
+                                                         "BS_K2_Y": 8.0, "TD_R_ATT": 400.0, "TD_R_RATE": 2000.0,
+                                                         "MOT_LAG_COMP": 1}),
+    ("+ K1/K2 and motor-lag compensation", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0,
+                                            "MOT_LAG_COMP": 1}),
+    ("+ all of the above", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0, "MOT_LAG_COMP": 1,
+                            "SMC_PHI": 0.5, "TD_R_ATT": 400.0, "TD_R_RATE": 2000.0}),
+)
+
+
+def ablation_main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="quadsil paper-ablation")
+    ap.add_argument("--case", default="case2", choices=CASES)
+    ap.add_argument("--duration", type=float, default=160.0)
+    a = ap.parse_args(argv)
+    print(f"{a.case}, adaptive controller, `paper` preset with one change at a time (scenario paper, seed 0)")
+    print(f"{'variant':48s} {'rms_pos_m':>10s} {'max_pos_m':>10s} {'rms_att_deg':>11s}")
+    for label, ov in ABLATION:
+        r = run_case(a.case, "adaptive", "paper", "paper", duration_s=a.duration, seed=0, overrides=ov)
+        m = r.metrics
+        tail = f"  (diverged at t = {r.sim_s:.1f} s)" if r.diverged else ""
+        print(f"{label:48s} {m.rms_pos_err_m:10.3f} {m.max_pos_err_m:10.3f} {m.rms_att_err_deg:11.2f}{tail}")
+    return 0

@@ -21,9 +21,11 @@ Presets (`PRESETS[preset][kind]` are overrides over the table defaults):
   preset.
 """
 
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from types import MappingProxyType
 from typing import NamedTuple
 
@@ -206,10 +208,22 @@ _PAPER_PID = {
     "PID_Y_P": 9.0, "PID_Y_I": 0.5, "PID_Y_D": 5.0, "PID_Y_IMAX": 5.0,
 }
 
+TUNED_FILE = Path(__file__).with_name("tuned_default.json")
+
+
+def _tuned_default() -> dict[str, dict[str, float]]:
+    """The `default` preset: the output of `quadsil tune --write` (gcs_scripts/tune.py) over the table defaults."""
+    out = {kind: {} for kind in KINDS}
+    if TUNED_FILE.exists():
+        data = json.loads(TUNED_FILE.read_text())
+        for kind in KINDS:
+            out[kind] = dict(data.get(kind, {}).get("values") or {})
+    return out
+
+
 PRESETS: dict[str, dict[str, dict[str, float]]] = {
     "paper": {"adaptive": _PAPER_ADAPTIVE, "nonadaptive": _PAPER_NONADAPTIVE, "pid": _PAPER_PID},
-    # the table defaults are the project's own values for every kind
-    "default": {"adaptive": {}, "nonadaptive": {}, "pid": {}},
+    "default": _tuned_default(),
 }
 
 
