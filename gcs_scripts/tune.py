@@ -81,13 +81,16 @@ def _bounds(name: str) -> tuple[float, float]:
     return math.log(lo), math.log(p.max)
 
 
-def tune_kind(kind: str, max_evals: int, ref: np.ndarray, log=print) -> dict:
+def tune_kind(kind: str, max_evals: int, ref: np.ndarray, rounds: int = 2, log=print) -> dict:
+    """Bounded Nelder–Mead in log-gain space, restarted ``rounds`` times from the best point (a fresh simplex
+    escapes the collapsed one); ``max_evals`` closed-loop evaluations per round."""
     names = TUNED[kind]
     start = G.defaults()
-    x0 = np.array([math.log(max(start[n], 1e-3)) for n in names])
+    x = np.array([math.log(max(start[n], 1e-3)) for n in names])
     bounds = [_bounds(n) for n in names]
+    lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
     fixed = {"MOT_LAG_COMP": 1}  # every kind gets the same motor-lag compensation
-    best = {"cost": math.inf, "values": None}
+    best = {"cost": math.inf, "values": None, "x": x}
     evals = [0]
 
     def f(x):
@@ -98,17 +101,18 @@ def tune_kind(kind: str, max_evals: int, ref: np.ndarray, log=print) -> dict:
             c = 1e3
         evals[0] += 1
         if c < best["cost"]:
-            best.update(cost=c, values=values)
+            best.update(cost=c, values=values, x=np.array(x))
             log(f"  {kind:11s} eval {evals[0]:4d}  cost {c:.4f}  (best)")
         return c
 
-    c0 = f(x0)
-    # initial simplex: each gain ×1.65 (0.5 in log space) — scipy's default 5 % steps barely move a log gain
-    simplex = np.vstack([x0, x0 + SIMPLEX_STEP * np.eye(len(x0))])
-    simplex = np.clip(simplex, [b[0] for b in bounds], [b[1] for b in bounds])
-    minimize(f, x0, method="Nelder-Mead", bounds=bounds,
-             options={"maxfev": max_evals - 1, "xatol": 1e-3, "fatol": 1e-5, "adaptive": True,
-                      "initial_simplex": simplex})
+    c0 = f(x)
+    for _ in range(rounds):
+        x = best["x"]
+        # initial simplex: each gain ×1.65 (0.5 in log space) — scipy's default 5 % steps barely move a log gain
+        simplex = np.clip(np.vstack([x, x + SIMPLEX_STEP * np.eye(len(x))]), lo, hi)
+        minimize(f, x, method="Nelder-Mead", bounds=bounds,
+                 options={"maxfev": max_evals, "xatol": 1e-3, "fatol": 1e-5, "adaptive": True,
+                          "initial_simplex": simplex})
     return {"cost": best["cost"], "start_cost": c0, "evaluations": evals[0], "values": best["values"]}
 
 
@@ -116,21 +120,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadsil tune", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--controllers", nargs="+", default=list(TUNED), choices=list(TUNED))
-    ap.add_argument("--evals", type=int, default=200, help="closed-loop evaluations per controller (same for all)")
+    ap.add_argument("--evals", type=int, default=150, help="closed-loop evaluations per round (same for all)")
+    ap.add_argument("--rounds", type=int, default=2, help="Nelder-Mead restarts from the best point (same for all)")
     ap.add_argument("--write", action="store_true", help=f"store the result as the default preset ({OUT_FILE.name})")
     a = ap.parse_args(argv)
     ref = training_reference()
     print(f"training trajectory: {len(ref) / CONTROL_RATE_HZ:.1f} s, {len(TRAIN_LEGS)} legs, seed {TRAIN_SEED}, "
-          f"{a.evals} evaluations per controller")
+          f"{a.rounds} x {a.evals} evaluations per controller")
     result = json.loads(OUT_FILE.read_text()) if OUT_FILE.exists() else {}
     t0 = time.perf_counter()
     for kind in a.controllers:
-        r = tune_kind(kind, a.evals, ref)
+        r = tune_kind(kind, a.evals, ref, a.rounds)
         print(f"{kind}: cost {r['start_cost']:.4f} -> {r['cost']:.4f} in {r['evaluations']} evaluations")
         print("  " + ", ".join(f"{k}={v:.4g}" for k, v in r["values"].items()))
         result[kind] = r
     result["_about"] = {
-        "command": "quadsil tune --write" + (f" --evals {a.evals}" if a.evals != 200 else ""),
+        "command": f"quadsil tune --write --evals {a.evals} --rounds {a.rounds}",
         "optimizer": "scipy.optimize.minimize Nelder-Mead (bounded, adaptive), log-gain space",
         "cost": "rms_pos_m + 0.2 max_pos_m + 0.1 rms_torque_nm on the training trajectory",
         "training_seed": TRAIN_SEED,

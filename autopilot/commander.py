@@ -1,0 +1,542 @@
+"""Commander: flight modes, arming, pre-arm checks, land detector, failsafes, home and the battery model.
+
+A pure core, like PX4's commander without its uORB plumbing: every method takes the time it acts at (simulated
+seconds ``now_s``; the GCS-link watchdog takes the wall clock, see :meth:`Commander.check_datalink`) and
+returns a :class:`Decision`; announcements are queued in :attr:`Commander.outbox` as ``(severity, text)`` for
+the runtime to send as STATUSTEXT. No sockets, no clocks.
+
+Modes (PX4 ``px4_custom_mode.h`` encoding ``custom_mode = sub << 24 | main << 16``): Hold = AUTO.LOITER (boot
+mode), AUTO.TAKEOFF, AUTO.MISSION, AUTO.LAND, AUTO.RTL, OFFBOARD. The ``--trajectory`` bench mode is reported
+as OFFBOARD (the reference comes from outside the navigator).
+
+Land detector: landed ⇔ altitude above home < ``LNDMC_ALT_MAX`` and |v_z| < ``LNDMC_Z_VEL_MAX`` for
+``LNDMC_TRIG_TIME``, while the navigator is descending to land (or the vehicle is disarmed). The ground is
+taken to be flat at the home altitude. A takeoff clears "landed" at once.
+
+Failsafes:
+
+- **simulator lost** (no HIL_SENSOR for ``--sim-timeout`` s): time stops with the simulator, so no flight
+  action is possible or needed; the failsafe blocks arming, reports CRITICAL and is announced; on regain the
+  vehicle carries on.
+- **GCS link lost** (``NAV_DLL_ACT``, ``COM_DL_LOSS_T``; disabled by default, like PX4): after a GCS heartbeat
+  was once seen, none for ``COM_DL_LOSS_T`` wall-clock seconds ⇒ hold / return / land / terminate / disarm
+  while flying.
+- **battery** (``COM_LOW_BAT_ACT``): warning at ``BAT_LOW_THR``; at ``BAT_CRIT_THR`` land (2) or return (3);
+  at ``BAT_EMERGEN_THR`` land (3).
+
+Battery model (:class:`BatteryModel`): a LiPo of ``BAT1_N_CELLS`` cells and ``BAT1_CAPACITY`` mAh. Each motor
+draws the steady-state current of the autopilot's nominal DC-motor model (Eq. 12) at its commanded voltage,
+``i = d ω² / K_M`` with ω the steady rotor speed at ``cmd · v_max``, plus ``BAT_I_IDLE`` for the avionics.
+Charge is integrated in simulated time; the open-circuit cell voltage falls linearly from ``BAT1_V_CHARGED``
+to ``BAT1_V_EMPTY`` with the remaining charge, minus the internal-resistance drop ``BAT1_R_INTERNAL · i`` per
+cell.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from autopilot import params as P
+from quadsil_common.mav import mavlink
+
+SEV_EMERGENCY = mavlink.MAV_SEVERITY_EMERGENCY
+SEV_CRITICAL = mavlink.MAV_SEVERITY_CRITICAL
+SEV_WARNING = mavlink.MAV_SEVERITY_WARNING
+SEV_NOTICE = mavlink.MAV_SEVERITY_NOTICE
+SEV_INFO = mavlink.MAV_SEVERITY_INFO
+
+FORCE_MAGIC = (21196, 2989)  # COMPONENT_ARM_DISARM param2: spec/MAVSDK, and ArduPilot's (MAVProxy, QGC force)
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4's packed custom_mode: ``sub << 24 | main << 16`` (px4_custom_mode.h, little-endian union)."""
+    return (sub << 24) | (main << 16)
+
+
+class Mode(enum.Enum):
+    """Flight modes the vehicle implements; value = PX4 (main_mode, sub_mode)."""
+
+    HOLD = (4, 3)  # AUTO.LOITER
+    TAKEOFF = (4, 2)
+    MISSION = (4, 4)
+    RTL = (4, 5)
+    LAND = (4, 6)
+    OFFBOARD = (6, 0)
+
+    @property
+    def custom_mode(self) -> int:
+        return px4_custom_mode(*self.value)
+
+    @property
+    def label(self) -> str:
+        return _LABELS[self]
+
+    @classmethod
+    def from_custom(cls, custom_mode: int) -> Mode | None:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        return cls.from_main_sub(main, sub)
+
+    @classmethod
+    def from_main_sub(cls, main: int, sub: int) -> Mode | None:
+        if main == 4:
+            for m in cls:
+                if m.value == (4, sub):
+                    return m
+            return None
+        for m in cls:
+            if m.value[0] == main and main != 4:
+                return m if sub == 0 else None
+        return None
+
+
+_LABELS = {
+    Mode.HOLD: "Hold",
+    Mode.TAKEOFF: "Takeoff",
+    Mode.MISSION: "Mission",
+    Mode.RTL: "Return",
+    Mode.LAND: "Land",
+    Mode.OFFBOARD: "Offboard",
+}
+
+# PX4 HEARTBEAT base_mode flags per mode (HEARTBEAT.hpp): AUTO|GUIDED|STABILIZE, offboard GUIDED|STABILIZE.
+_AUTO_FLAGS = (
+    mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+    | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+)
+_MODE_FLAGS = {m: _AUTO_FLAGS for m in Mode} | {
+    Mode.OFFBOARD: mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+}
+
+
+class Failsafe(enum.Enum):
+    SIM_LOST = "simulator lost"
+    GCS_LOST = "GCS link lost"
+    BATTERY_LOW = "battery low"
+    BATTERY_CRITICAL = "battery critical"
+    BATTERY_EMERGENCY = "battery emergency"
+
+
+class Decision(NamedTuple):
+    """Outcome of a request: the MAV_RESULT to ACK with and why (for STATUSTEXT)."""
+
+    result: int
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.result == mavlink.MAV_RESULT_ACCEPTED
+
+
+ACCEPTED = Decision(mavlink.MAV_RESULT_ACCEPTED)
+
+
+def denied(reason: str) -> Decision:
+    return Decision(mavlink.MAV_RESULT_DENIED, reason)
+
+
+def temporarily_rejected(reason: str) -> Decision:
+    return Decision(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, reason)
+
+
+class Snapshot(NamedTuple):
+    """What the commander sees of the vehicle each control step (ground truth, NED)."""
+
+    p_ned_m: tuple[float, float, float]
+    v_ned_m_s: tuple[float, float, float]
+    yaw_rad: float
+    valid: bool = True
+
+
+@dataclass
+class Home:
+    """Home position in the local NED frame (and geodetic, filled by the runtime from the origin)."""
+
+    p_ned_m: tuple[float, float, float]
+    yaw_rad: float = 0.0
+    manual: bool = False  # set by DO_SET_HOME: arming does not move it
+
+
+# ------------------------------------------------------------------------------------------------------------
+# battery
+
+
+@dataclass
+class BatteryState:
+    consumed_mah: float = 0.0
+    current_a: float = 0.0
+    voltage_v: float = math.nan
+    remaining: float = 1.0  # fraction 0..1
+    cell_v: float = math.nan
+
+
+class BatteryModel:
+    """LiPo + nominal-motor current model (module docstring); ``step`` integrates over ``dt_s``."""
+
+    def __init__(self, nominal=None):
+        if nominal is None:
+            from autopilot.control.nominal import NominalModel
+
+            nominal = NominalModel()
+        self.nominal = nominal
+        self.state = BatteryState()
+
+    def motor_current_a(self, cmd: float) -> float:
+        """Steady current of one nominal motor (Eq. 12) at voltage ``cmd · v_max``: i = d ω² / K_M."""
+        from autopilot.control.nominal import steady_speed_rad_s
+
+        n = self.nominal
+        v = min(max(float(cmd), 0.0), 1.0) * n.v_max_v
+        if v <= 0.0:
+            return 0.0
+        w = steady_speed_rad_s(v, n.k_e_v_s, n.k_m_v_s, n.r_dc_ohm, n.d_nm_s2)
+        return n.d_nm_s2 * w * w / n.k_m_v_s
+
+    def step(self, dt_s: float, motor_cmd, prm: Mapping[str, float]) -> BatteryState:
+        s = self.state
+        i = prm["BAT_I_IDLE"] + sum(self.motor_current_a(c) for c in motor_cmd)
+        s.current_a = i
+        s.consumed_mah += i * dt_s / 3.6  # A·s → mAh
+        s.remaining = max(0.0, 1.0 - s.consumed_mah / prm["BAT1_CAPACITY"])
+        v_full, v_empty = prm["BAT1_V_CHARGED"], prm["BAT1_V_EMPTY"]
+        ocv = v_empty + (v_full - v_empty) * s.remaining
+        s.cell_v = ocv - prm["BAT1_R_INTERNAL"] * i
+        s.voltage_v = s.cell_v * prm["BAT1_N_CELLS"]
+        return s
+
+    def reset(self) -> None:
+        self.state = BatteryState()
+
+
+# ------------------------------------------------------------------------------------------------------------
+# land detector
+
+
+class LandDetector:
+    """Touchdown = low, slow and (when armed) landing for ``LNDMC_TRIG_TIME``; a takeoff clears it at once."""
+
+    def __init__(self) -> None:
+        self.landed = True
+        self._since_s: float | None = None
+
+    def takeoff(self) -> None:
+        self.landed = False
+        self._since_s = None
+
+    def update(
+        self, now_s: float, alt_m: float, vz_m_s: float, may_land: bool, prm: Mapping[str, float]
+    ) -> bool:
+        """``alt_m`` above home (up), ``vz_m_s`` NED down; ``may_land`` = disarmed or descending to land."""
+        low = alt_m < prm["LNDMC_ALT_MAX"] and abs(vz_m_s) < prm["LNDMC_Z_VEL_MAX"]
+        if self.landed:
+            # leaving the ground without a takeoff (e.g. pushed up, or an offboard climb)
+            if alt_m > 2.0 * prm["LNDMC_ALT_MAX"]:
+                self.landed = False
+            return self.landed
+        if low and may_land:
+            if self._since_s is None:
+                self._since_s = now_s
+            if now_s - self._since_s >= prm["LNDMC_TRIG_TIME"]:
+                self.landed = True
+                self._since_s = None
+        else:
+            self._since_s = None
+        return self.landed
+
+
+# ------------------------------------------------------------------------------------------------------------
+# commander
+
+
+@dataclass
+class Commander:
+    """Modes, arming and failsafes of one vehicle; ``prm`` is the live parameter mapping (read only)."""
+
+    prm: Mapping[str, float]
+    mode: Mode = Mode.HOLD
+    armed: bool = False
+    terminated: bool = False
+    home: Home | None = None
+    failsafes: set = field(default_factory=set)
+    outbox: list = field(default_factory=list)  # (severity, text) for STATUSTEXT
+    sim_alive: bool = False
+    sim_seen: bool = False  # a HIL_SENSOR arrived at least once
+    state_valid: bool = False
+    mission_available: bool = False  # a mission with at least one item is stored
+    offboard_fresh: bool = False  # an offboard setpoint arrived within COM_OF_LOSS_T (runtime decides)
+    bench_mode: bool = False  # --trajectory: armed at start, no land detector or auto-disarm
+    battery: BatteryModel = field(default_factory=BatteryModel)
+    land: LandDetector = field(default_factory=LandDetector)
+    armed_at_s: float = math.nan
+    landed_at_s: float = math.nan
+    flew_since_arming: bool = False
+    nav_landing: bool = False  # navigator descends to land (LAND, RTL final, mission land item)
+    nav_takeoff: bool = False  # navigator climbs from the ground (takeoff phase)
+    last_gcs_heartbeat_wall_s: float | None = None
+    last_snapshot: Snapshot | None = None
+    mode_changes: int = 0
+    arm_count: int = 0
+
+    # --- announcements --------------------------------------------------------------------------------------
+    def say(self, severity: int, text: str) -> None:
+        self.outbox.append((severity, text[:50]))
+
+    def drain_outbox(self) -> list[tuple[int, str]]:
+        out, self.outbox = self.outbox, []
+        return out
+
+    # --- derived state --------------------------------------------------------------------------------------
+    @property
+    def landed(self) -> bool:
+        return self.land.landed and not self.bench_mode
+
+    @property
+    def in_air(self) -> bool:
+        return self.armed and not self.landed
+
+    def alt_above_home_m(self, snap: Snapshot | None = None) -> float:
+        snap = snap or self.last_snapshot
+        if snap is None:
+            return 0.0
+        ground = self.home.p_ned_m[2] if self.home else snap.p_ned_m[2]
+        return ground - snap.p_ned_m[2]
+
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE for EXTENDED_SYS_STATE (PX4: landed ⇒ ON_GROUND, else TAKEOFF/LANDING/IN_AIR)."""
+        if self.bench_mode:
+            return mavlink.MAV_LANDED_STATE_IN_AIR
+        if self.land.landed:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if self.armed and self.nav_takeoff:
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
+        if self.armed and self.nav_landing:
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    def system_status(self) -> int:
+        """MAV_STATE: STANDBY disarmed, ACTIVE armed, CRITICAL (failsafe, simulator lost), TERMINATION."""
+        if self.terminated:
+            return mavlink.MAV_STATE_FLIGHT_TERMINATION
+        if self.armed:
+            return mavlink.MAV_STATE_CRITICAL if self.failsafes else mavlink.MAV_STATE_ACTIVE
+        if Failsafe.SIM_LOST in self.failsafes and self.sim_seen:
+            return mavlink.MAV_STATE_CRITICAL
+        return mavlink.MAV_STATE_STANDBY
+
+    def base_mode(self) -> int:
+        flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _MODE_FLAGS[self.mode]
+        if self.armed:
+            flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        return flags
+
+    def custom_mode(self) -> int:
+        return self.mode.custom_mode
+
+    # --- pre-arm checks and arming --------------------------------------------------------------------------
+    def prearm_failures(self) -> list[str]:
+        """Reasons arming would be refused now (empty = ready to fly)."""
+        why = []
+        if not self.sim_alive:
+            why.append("no simulator link")
+        if not self.state_valid:
+            why.append("no valid state estimate")
+        if self.home is None:
+            why.append("home position not set")
+        b = self.battery.state
+        if b.remaining <= self.prm["BAT_LOW_THR"]:
+            why.append(f"battery low ({100 * b.remaining:.0f}%)")
+        active = [f.value for f in self.failsafes if f is not Failsafe.SIM_LOST or self.sim_alive]
+        if active:
+            why.append("failsafe active: " + ", ".join(sorted(active)))
+        if self.terminated:
+            why.append("flight terminated (reboot to clear)")
+        if self.mode is Mode.MISSION and not self.mission_available:
+            why.append("no mission")
+        if self.mode is Mode.OFFBOARD and not self.offboard_fresh and not self.bench_mode:
+            why.append("no offboard setpoint")
+        return why
+
+    def arm(self, now_s: float, force: bool = False) -> Decision:
+        """Arm (idempotent). ``force`` skips the pre-arm checks (magic 21196/2989)."""
+        if self.armed:
+            return ACCEPTED
+        why = self.prearm_failures()
+        if why and not force:
+            reason = why[0]
+            self.say(SEV_CRITICAL, f"Arming denied: {reason}")
+            return denied(reason)
+        if why:
+            self.say(SEV_WARNING, f"Arming forced: {why[0]}")
+        self.armed = True
+        self.arm_count += 1
+        self.armed_at_s = now_s
+        self.flew_since_arming = False
+        snap = self.last_snapshot
+        if snap is not None and snap.valid and (self.home is None or not self.home.manual) and self.landed:
+            self.home = Home(tuple(snap.p_ned_m), snap.yaw_rad)
+        self.say(SEV_INFO, "Armed")
+        return ACCEPTED
+
+    def disarm(self, now_s: float, force: bool = False, why: str = "") -> Decision:  # noqa: ARG002
+        """Disarm (idempotent). In the air only with ``force``."""
+        if not self.armed:
+            return ACCEPTED
+        if self.in_air and not force:
+            self.say(SEV_CRITICAL, "Disarming denied: not landed")
+            return denied("not landed")
+        self.armed = False
+        self.nav_takeoff = self.nav_landing = False
+        self.say(SEV_INFO, f"Disarmed{' (' + why + ')' if why else ''}")
+        return ACCEPTED
+
+    def terminate(self, now_s: float) -> Decision:
+        """Flight termination: motors off for good (until reboot)."""
+        self.terminated = True
+        self.say(SEV_EMERGENCY, "Flight termination active")
+        self.armed = False
+        return ACCEPTED
+
+    # --- modes ----------------------------------------------------------------------------------------------
+    def request_mode(self, mode: Mode | None, now_s: float = 0.0, *, quiet: bool = False) -> Decision:  # noqa: ARG002
+        """Switch mode if its entry conditions hold (idempotent)."""
+        if mode is None:
+            return Decision(mavlink.MAV_RESULT_UNSUPPORTED, "unknown mode")
+        if mode is self.mode:
+            return ACCEPTED
+        reason = ""
+        if mode is Mode.MISSION and not self.mission_available:
+            reason = "no mission uploaded"
+        elif mode is Mode.OFFBOARD and not self.offboard_fresh:
+            reason = "no offboard setpoint stream"
+        elif mode in (Mode.RTL,) and self.home is None:
+            reason = "no home position"
+        if reason:
+            if not quiet:
+                self.say(SEV_CRITICAL, f"Mode change denied: {reason}")
+            return denied(reason)
+        self.mode = mode
+        self.mode_changes += 1
+        return ACCEPTED
+
+    def set_mode(self, mode: Mode, why: str = "") -> None:
+        """Unconditional switch (navigator transitions, failsafes)."""
+        if mode is not self.mode:
+            self.mode = mode
+            self.mode_changes += 1
+            if why:
+                self.say(SEV_INFO, why)
+
+    # --- home -----------------------------------------------------------------------------------------------
+    def set_home(self, p_ned_m, yaw_rad: float = 0.0, manual: bool = True) -> None:
+        self.home = Home(tuple(float(v) for v in p_ned_m), float(yaw_rad), manual)
+
+    # --- links and failsafes --------------------------------------------------------------------------------
+    def on_gcs_heartbeat(self, wall_s: float) -> None:
+        self.last_gcs_heartbeat_wall_s = wall_s
+        if Failsafe.GCS_LOST in self.failsafes:
+            self.failsafes.discard(Failsafe.GCS_LOST)
+            self.say(SEV_INFO, "GCS link regained")
+
+    def check_datalink(self, wall_s: float, now_s: float) -> None:
+        """GCS-link watchdog on the wall clock (the GCS's heartbeats are paced by the wall clock)."""
+        if self.last_gcs_heartbeat_wall_s is None or Failsafe.GCS_LOST in self.failsafes:
+            return
+        if wall_s - self.last_gcs_heartbeat_wall_s <= self.prm["COM_DL_LOSS_T"]:
+            return
+        act = int(self.prm["NAV_DLL_ACT"])
+        if act == P.DLL_ACT_DISABLED:
+            return
+        self.failsafes.add(Failsafe.GCS_LOST)
+        self.say(SEV_CRITICAL, "Failsafe: GCS link lost")
+        if self.in_air:
+            self._failsafe_action(act, now_s, "GCS link lost")
+
+    def _failsafe_action(self, act: int, now_s: float, what: str) -> None:
+        if act == P.DLL_ACT_HOLD:
+            self.set_mode(Mode.HOLD, f"{what}: holding")
+        elif act == P.DLL_ACT_RETURN and self.home is not None:
+            self.set_mode(Mode.RTL, f"{what}: returning")
+        elif act in (P.DLL_ACT_RETURN, P.DLL_ACT_LAND):
+            self.set_mode(Mode.LAND, f"{what}: landing")
+        elif act == P.DLL_ACT_TERMINATE:
+            self.terminate(now_s)
+        elif act == P.DLL_ACT_DISARM:
+            self.disarm(now_s, force=True, why=what)
+
+    def set_sim_link(self, alive: bool) -> None:
+        """The runtime's simulator watchdog (wall clock): lost ⇒ failsafe + announcement; back ⇒ cleared."""
+        if alive:
+            self.sim_seen = True
+        if alive == self.sim_alive:
+            return
+        self.sim_alive = alive
+        if not alive:
+            self.failsafes.add(Failsafe.SIM_LOST)
+            self.say(SEV_CRITICAL, "Failsafe: simulator lost")
+        elif Failsafe.SIM_LOST in self.failsafes:
+            self.failsafes.discard(Failsafe.SIM_LOST)
+            self.say(SEV_NOTICE, "Simulator link regained")
+
+    def _check_battery(self, now_s: float) -> None:
+        rem = self.battery.state.remaining
+        act = int(self.prm["COM_LOW_BAT_ACT"])
+        if rem <= self.prm["BAT_LOW_THR"] and Failsafe.BATTERY_LOW not in self.failsafes:
+            self.failsafes.add(Failsafe.BATTERY_LOW)
+            self.say(SEV_WARNING, f"Low battery: {100 * rem:.0f}% remaining")
+        if rem <= self.prm["BAT_CRIT_THR"] and Failsafe.BATTERY_CRITICAL not in self.failsafes:
+            self.failsafes.add(Failsafe.BATTERY_CRITICAL)
+            self.say(SEV_CRITICAL, f"Critical battery: {100 * rem:.0f}% remaining")
+            if self.in_air and act == P.LOW_BAT_LAND:
+                self.set_mode(Mode.LAND, "Battery critical: landing")
+            elif self.in_air and act == P.LOW_BAT_RETURN:
+                self._failsafe_action(P.DLL_ACT_RETURN, now_s, "Battery critical")
+        if rem <= self.prm["BAT_EMERGEN_THR"] and Failsafe.BATTERY_EMERGENCY not in self.failsafes:
+            self.failsafes.add(Failsafe.BATTERY_EMERGENCY)
+            self.say(SEV_EMERGENCY, f"Battery emergency: {100 * rem:.0f}% remaining")
+            if self.in_air and act == P.LOW_BAT_RETURN and self.mode is not Mode.LAND:
+                self.set_mode(Mode.LAND, "Battery emergency: landing")
+
+    # --- the per-step update --------------------------------------------------------------------------------
+    def update(self, now_s: float, dt_s: float, snap: Snapshot, motor_cmd) -> None:
+        """One control step: battery, home, land detector, auto-disarm, battery failsafe."""
+        self.last_snapshot = snap
+        self.state_valid = snap.valid
+        self.battery.step(dt_s, motor_cmd, self.prm)
+        if not snap.valid:
+            return
+        if self.home is None and not self.armed:
+            self.home = Home(tuple(snap.p_ned_m), snap.yaw_rad)
+            self.say(SEV_INFO, "Home position set")
+        if self.bench_mode:
+            return
+        was_landed = self.land.landed
+        may_land = (not self.armed) or self.nav_landing
+        landed = self.land.update(now_s, self.alt_above_home_m(snap), snap.v_ned_m_s[2], may_land, self.prm)
+        if self.armed and not landed:
+            self.flew_since_arming = True
+        if landed and not was_landed:
+            self.landed_at_s = now_s
+            self.nav_landing = False
+            if self.armed:
+                self.say(SEV_INFO, "Landing detected")
+        if self.armed and landed and not self.nav_takeoff:
+            if self.flew_since_arming:
+                t = self.prm["COM_DISARM_LAND"]
+                if t > 0 and now_s - self.landed_at_s >= t:
+                    self.disarm(now_s, why="landed")
+            else:
+                t = self.prm["COM_DISARM_PRFLT"]
+                if t > 0 and now_s - self.armed_at_s >= t:
+                    self.disarm(now_s, why="no takeoff")
+        if self.armed:
+            self._check_battery(now_s)
+
+    def takeoff_started(self) -> None:
+        """The navigator began climbing from the ground."""
+        self.land.takeoff()
+        self.nav_takeoff = True
+        self.flew_since_arming = True

@@ -1,0 +1,204 @@
+"""The simulator link (HIL, lockstep, PX4 ``SimulatorMavlink`` style) — plumbing only.
+
+The simulator binds UDP 127.0.0.1:4560+N; the autopilot sends from an ephemeral port: a HEARTBEAT at start and
+at 1 Hz (wall clock) so the simulator knows where to send, then one ``HIL_ACTUATOR_CONTROLS`` per
+``HIL_SENSOR``.
+
+Each control period the simulator sends ``HIL_SENSOR(time_usec)``, ``HIL_STATE_QUATERNION`` and ``ODOMETRY``
+(same time_usec), and ``HIL_GPS`` at 10 Hz. :meth:`HilLink.poll` returns a :class:`SensorFrame` when the
+newest unanswered HIL_SENSOR has its ODOMETRY (the default state source); the runtime runs one control step
+and calls :meth:`HilLink.answer`. Rules:
+
+- a HIL_SENSOR whose time_usec was already answered (the simulator resends when an answer is late or lost)
+  gets the same bytes again, without another control step (:attr:`HilLink.resent_answers`);
+- while the simulator free-runs before the first answer several HIL_SENSOR may queue up: only the newest is
+  answered, older ones are skipped (:attr:`HilLink.skipped`);
+- a HIL_SENSOR whose ODOMETRY does not arrive within :data:`ODOMETRY_WAIT_S` (wall) is answered with the
+  newest ODOMETRY seen (:attr:`HilLink.stale_states`), so a lost datagram never stalls the pair;
+- time going backwards by more than the answer cache (a restarted simulator) is reported by
+  :attr:`SensorFrame.restarted`.
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+from autopilot.links import RECV_BYTES, Addr, decode_datagram
+from quadsil_common.mav import mavlink, new_codec
+
+HEARTBEAT_PERIOD_S = 1.0
+ODOMETRY_WAIT_S = 0.05
+ANSWER_CACHE = 32
+N_CONTROLS = 16
+
+
+@dataclass
+class SensorFrame:
+    """Everything needed for one control step at ``time_usec``."""
+
+    time_usec: int
+    sensor: object  # HIL_SENSOR
+    odometry: object | None  # ODOMETRY of the same time_usec (or the newest, if stale)
+    stale: bool = False
+    restarted: bool = False
+
+
+class HilLink:
+    """UDP client of the simulator's HIL port."""
+
+    def __init__(self, sim_addr: Addr, sysid: int, compid: int, clock=time.monotonic):
+        self.sim_addr = sim_addr
+        self.clock = clock
+        self.codec = new_codec(sysid, compid)
+        self.parser = new_codec(sysid, compid)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((sim_addr[0], 0))
+        self.sock.setblocking(False)
+        self.answers: OrderedDict[int, bytes] = OrderedDict()
+        self.last_answered_usec = -1
+        self.pending: object | None = None  # newest unanswered HIL_SENSOR
+        self.pending_since_s = 0.0
+        self.odometry: dict[int, object] = {}  # time_usec -> ODOMETRY (a few)
+        self.latest_odometry = None
+        self.latest_gps = None
+        self.latest_state_q = None
+        self.last_sensor_wall_s: float | None = None
+        self.last_heartbeat_wall_s = -1e9
+        self.bad_packets = 0
+        self.resent_answers = 0
+        self.skipped = 0
+        self.stale_states = 0
+        self.sensors_received = 0
+        self.send_errors = 0
+        self.armed_for_heartbeat = False
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # --- send ---------------------------------------------------------------------------------------------
+    def _send(self, msg) -> bytes:
+        buf = msg.pack(self.codec)
+        self.codec.seq = (self.codec.seq + 1) % 256
+        self._sendto(buf)
+        return buf
+
+    def _sendto(self, buf: bytes) -> None:
+        try:
+            self.sock.sendto(buf, self.sim_addr)
+        except OSError:
+            self.send_errors += 1  # simulator not up yet (ECONNREFUSED) or buffer full: it resends
+
+    def heartbeat_due(self) -> None:
+        """HEARTBEAT to the simulator at start and every second (wall clock)."""
+        now = self.clock()
+        if now - self.last_heartbeat_wall_s >= HEARTBEAT_PERIOD_S:
+            self.last_heartbeat_wall_s = now
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            if self.armed_for_heartbeat:
+                base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            self._send(
+                self.codec.heartbeat_encode(
+                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, 0, mavlink.MAV_STATE_ACTIVE
+                )
+            )
+
+    def answer(self, time_usec: int, motor_cmd, armed: bool) -> None:
+        """The one HIL_ACTUATOR_CONTROLS for HIL_SENSOR(time_usec): controls[0..3] = motors, LOCKSTEP flag."""
+        controls = [0.0] * N_CONTROLS
+        for i, c in enumerate(motor_cmd[:4]):
+            controls[i] = float(c)
+        mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        )
+        msg = self.codec.hil_actuator_controls_encode(
+            time_usec, controls, mode, mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+        )
+        buf = self._send(msg)
+        self.answers[time_usec] = buf
+        while len(self.answers) > ANSWER_CACHE:
+            self.answers.popitem(last=False)
+        self.last_answered_usec = max(self.last_answered_usec, time_usec)
+        if self.pending is not None and self.pending.time_usec == time_usec:
+            self.pending = None
+        for t in [t for t in self.odometry if t <= time_usec]:
+            del self.odometry[t]
+
+    # --- receive --------------------------------------------------------------------------------------------
+    def receive(self, max_datagrams: int = 512) -> None:
+        """Drain the socket; resend cached answers at once; remember the newest pending HIL_SENSOR."""
+        for _ in range(max_datagrams):
+            try:
+                data, _addr = self.sock.recvfrom(RECV_BYTES)
+            except BlockingIOError:
+                return
+            except OSError as e:
+                if e.errno != errno.ECONNREFUSED:
+                    self.send_errors += 1
+                continue
+            msgs, bad = decode_datagram(self.parser, data)
+            self.bad_packets += bad
+            for m in msgs:
+                self._handle(m)
+
+    def _handle(self, m) -> None:
+        mid = m.get_msgId()
+        if mid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
+            if getattr(m, "id", 0) != 0:
+                return  # secondary IMU instances do not clock the loop (PX4: id 0 only)
+            self.sensors_received += 1
+            self.last_sensor_wall_s = self.clock()
+            t = int(m.time_usec)
+            cached = self.answers.get(t)
+            if cached is not None:
+                self.resent_answers += 1
+                self._sendto(cached)
+                return
+            if self.pending is not None:
+                if t <= self.pending.time_usec:
+                    return  # a resend of what is already pending
+                self.skipped += 1
+            self.pending = m
+            self.pending_since_s = self.clock()
+        elif mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+            t = int(m.time_usec)
+            self.latest_odometry = m
+            if t > self.last_answered_usec or t not in self.answers:
+                self.odometry[t] = m
+                if len(self.odometry) > 8:
+                    del self.odometry[min(self.odometry)]
+        elif mid == mavlink.MAVLINK_MSG_ID_HIL_GPS:
+            self.latest_gps = m
+        elif mid == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            self.latest_state_q = m
+
+    def poll(self) -> SensorFrame | None:
+        """The frame to run the next control step on, if it is complete (or its ODOMETRY is overdue)."""
+        m = self.pending
+        if m is None:
+            return None
+        t = int(m.time_usec)
+        restarted = t < self.last_answered_usec and t not in self.answers
+        odo = self.odometry.get(t)
+        if odo is not None:
+            return SensorFrame(t, m, odo, restarted=restarted)
+        if self.clock() - self.pending_since_s > ODOMETRY_WAIT_S:
+            self.stale_states += 1
+            return SensorFrame(t, m, self.latest_odometry, stale=True, restarted=restarted)
+        return None
+
+    def reset(self) -> None:
+        """Forget the lockstep history (after a simulator restart)."""
+        self.answers.clear()
+        self.last_answered_usec = -1
+        self.odometry.clear()
+
+    def sim_alive(self, timeout_s: float) -> bool:
+        return self.last_sensor_wall_s is not None and self.clock() - self.last_sensor_wall_s <= timeout_s

@@ -1,0 +1,172 @@
+"""GCS-facing MAVLink links: thin UDP plumbing, one socket and one sequence counter per link.
+
+A :class:`UdpLink` binds a local port (PX4 SITL: 18570+N for the GCS link, 14580+N for the API link) and sends
+to its configured remotes (QGC's 14550, MAVSDK's 14540+N) *and* to every peer that has talked to it (learned
+from the source address of valid MAVLink packets, forgotten after :data:`PEER_TIMEOUT_S` of silence). Replies
+go from the same socket, so clients that learn the vehicle's address keep working (checklist §0).
+
+Datagrams are parsed one at a time; a datagram that does not decode is counted (:attr:`UdpLink.bad_packets`)
+and ignored. Socket errors (e.g. ECONNREFUSED from a remote nobody listens on yet) are counted and ignored.
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import sys
+import time
+from dataclasses import dataclass
+
+from quadsil_common.mav import mavlink, new_codec
+from quadsil_common.ports import LOCALHOST
+
+PEER_TIMEOUT_S = 15.0  # wall clock
+MAX_PEERS = 16
+RECV_BYTES = 65535
+
+Addr = tuple[str, int]
+
+
+def parse_addr(text: str | int, default_host: str = LOCALHOST) -> Addr:
+    """``"PORT"``, ``"HOST:PORT"`` (or an int) → ``(host, port)``."""
+    text = str(text).strip()
+    host, _, port = text.rpartition(":")
+    host = host or default_host
+    p = int(port)
+    if not 0 < p < 65536:
+        raise ValueError(f"port out of range: {text!r}")
+    return host, p
+
+
+@dataclass
+class Peer:
+    addr: Addr
+    last_seen_s: float
+    sysid: int = 0
+    compid: int = 0
+
+
+def reset_parser(mav: mavlink.MAVLink) -> None:
+    """Forget any partial frame: each UDP datagram is parsed on its own."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
+def decode_datagram(parser: mavlink.MAVLink, data: bytes) -> tuple[list, int]:
+    """Messages in one datagram, and how many bad frames it held."""
+    reset_parser(parser)
+    try:
+        msgs = parser.parse_buffer(data) or []
+    except Exception:  # noqa: BLE001 - pymavlink raises various errors on garbage; count, never crash
+        reset_parser(parser)
+        return [], 1
+    good = [m for m in msgs if not isinstance(m, mavlink.MAVLink_bad_data)]
+    bad = len(msgs) - len(good) + (1 if parser.buf_len() else 0)  # + a truncated frame at the end
+    return good, bad
+
+
+class UdpLink:
+    """One MAVLink 2 link over UDP (non-blocking)."""
+
+    def __init__(
+        self, name: str, bind: Addr, remotes: list[Addr], sysid: int, compid: int, clock=time.monotonic
+    ):
+        self.name = name
+        self.sysid, self.compid = sysid, compid
+        self.clock = clock
+        self.codec = new_codec(sysid, compid)  # sender: one sequence counter per link
+        self.parser = new_codec(sysid, compid)
+        self.remotes = list(remotes)
+        self.peers: dict[Addr, Peer] = {}
+        self.bad_packets = 0
+        self.send_errors = 0
+        self.rx_packets = 0
+        self.tx_packets = 0
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+        try:
+            self.sock.bind(bind)
+        except OSError as e:
+            self.sock.close()
+            raise OSError(e.errno, f"cannot bind the {name} link on {bind[0]}:{bind[1]}: {e.strerror}") from e
+        self.sock.setblocking(False)
+        self.local_addr: Addr = self.sock.getsockname()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # --- receive -----------------------------------------------------------------------------------------
+    def receive(self, max_datagrams: int = 256) -> list[tuple[object, Addr]]:
+        """Every decodable message waiting on the socket, with its source address."""
+        out = []
+        for _ in range(max_datagrams):
+            try:
+                data, addr = self.sock.recvfrom(RECV_BYTES)
+            except BlockingIOError:
+                break
+            except OSError as e:  # ECONNREFUSED etc. from an earlier sendto: not our input
+                if e.errno not in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
+                    self.send_errors += 1
+                continue
+            msgs, bad = decode_datagram(self.parser, data)
+            self.bad_packets += bad
+            now = self.clock()
+            for m in msgs:
+                src_sys, src_comp = m.get_srcSystem(), m.get_srcComponent()
+                if src_sys == self.sysid and src_comp == self.compid:
+                    continue  # our own packet looped back
+                self.rx_packets += 1
+                self._learn(addr, now, src_sys, src_comp)
+                out.append((m, addr))
+        return out
+
+    def _learn(self, addr: Addr, now: float, sysid: int, compid: int) -> None:
+        p = self.peers.get(addr)
+        if p is None:
+            if len(self.peers) >= MAX_PEERS:
+                oldest = min(self.peers.values(), key=lambda q: q.last_seen_s)
+                del self.peers[oldest.addr]
+            p = self.peers[addr] = Peer(addr, now)
+        p.last_seen_s, p.sysid, p.compid = now, sysid, compid
+
+    def expire_peers(self) -> None:
+        now = self.clock()
+        for addr in [a for a, p in self.peers.items() if now - p.last_seen_s > PEER_TIMEOUT_S]:
+            del self.peers[addr]
+
+    # --- send -----------------------------------------------------------------------------------------------
+    def destinations(self) -> list[Addr]:
+        seen = dict.fromkeys(self.remotes)
+        seen.update(dict.fromkeys(self.peers))
+        return list(seen)
+
+    def pack(self, msg) -> bytes:
+        buf = msg.pack(self.codec)
+        self.codec.seq = (self.codec.seq + 1) % 256
+        return buf
+
+    def send(self, msg, to: Addr | None = None) -> None:
+        """Send to one address, or to every destination of the link (remotes and learned peers)."""
+        buf = self.pack(msg)
+        for addr in [to] if to is not None else self.destinations():
+            self._sendto(buf, addr)
+
+    def _sendto(self, buf: bytes, addr: Addr) -> None:
+        try:
+            self.sock.sendto(buf, addr)
+            self.tx_packets += 1
+        except (BlockingIOError, InterruptedError):
+            self.send_errors += 1  # socket buffer full: drop (telemetry), the GCS retries commands
+        except OSError as e:
+            self.send_errors += 1
+            if e.errno not in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
+                print(f"autopilot: {self.name} link: send to {addr}: {e}", file=sys.stderr)
+
+    def __repr__(self) -> str:
+        return f"UdpLink({self.name}, {self.local_addr} -> {self.remotes})"

@@ -1,0 +1,394 @@
+"""The autopilot's parameters: one declaration each, from which the MAVLink table, validation and files come.
+
+Every parameter is declared exactly once, either here (vehicle, commander, navigation, battery) or in the
+controller gains table ``autopilot.control.gains`` (the controllers' gains, converted here). Names follow PX4
+where PX4 has the parameter, so that QGC's PX4 plugin and MAVSDK (``MIS_TAKEOFF_ALT``, ``RTL_RETURN_ALT``)
+find them.
+
+Types are PX4's only two: ``INT32`` and ``REAL32``. On the wire an INT32 travels **byte-wise** in the float
+``param_value`` field (the int's four bytes reinterpreted as a float32, ``PARAM_ENCODE_BYTEWISE``), as PX4,
+QGC, MAVSDK and MAVProxy (for autopilot = PX4) expect; see :func:`encode_value` / :func:`decode_value`.
+
+The table is invariant for the life of the process: fixed (alphabetical) order, fixed count, stable indices.
+
+Parameter files (``--params FILE``, MAV_CMD_PREFLIGHT_STORAGE, ``--save-params-on-exit``) are plain text, one
+``NAME value`` per line, ``#`` comments; QGC's tab-separated ``.params`` export (``sysid compid NAME value
+type``) loads too. Loading never stops at a bad line: each one is reported with its line number and skipped.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from quadsil_common.mav import mavlink
+
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+NAME_MAX = 16  # MAVLink param_id is char[16]
+
+_I32_MIN, _I32_MAX = -(2**31), 2**31 - 1
+
+
+@dataclass(frozen=True)
+class ParamDecl:
+    """One parameter: MAVLink name, type, unit, range, default and a one-line meaning."""
+
+    name: str
+    ptype: int  # INT32 or REAL32
+    default: float
+    min: float
+    max: float
+    unit: str
+    meaning: str
+    read_only: bool = False
+    group: str = "vehicle"
+
+    def check(self) -> None:
+        """Raise ValueError if the declaration itself is inconsistent."""
+        if not (0 < len(self.name) <= NAME_MAX) or not self.name.isascii() or " " in self.name:
+            raise ValueError(f"bad parameter name {self.name!r} (ASCII, no spaces, 1..{NAME_MAX} chars)")
+        if self.ptype not in (INT32, REAL32):
+            raise ValueError(f"{self.name}: type must be INT32 or REAL32")
+        if not (self.min <= self.default <= self.max):
+            raise ValueError(f"{self.name}: default {self.default} outside [{self.min}, {self.max}]")
+        if self.ptype == INT32:
+            for v in (self.default, self.min, self.max):
+                if v != int(v) or not _I32_MIN <= v <= _I32_MAX:
+                    raise ValueError(f"{self.name}: INT32 bounds/default must be int32, got {v}")
+        if not self.meaning:
+            raise ValueError(f"{self.name}: meaning missing")
+
+
+def _i(name, default, lo, hi, unit, meaning, **kw) -> ParamDecl:
+    return ParamDecl(name, INT32, default, lo, hi, unit, meaning, **kw)
+
+
+def _f(name, default, lo, hi, unit, meaning, **kw) -> ParamDecl:
+    return ParamDecl(name, REAL32, default, lo, hi, unit, meaning, **kw)
+
+
+# Controller kinds behind CTRL_TYPE (autopilot.control.make_controller's `kind`).
+CONTROLLER_KINDS = ("adaptive", "nonadaptive", "pid")
+# Gain presets behind CTRL_PRESET (make_controller's `preset`).
+PRESETS = ("default", "paper")
+
+# NAV_DLL_ACT values (PX4): what the GCS-link-loss failsafe does.
+DLL_ACT_DISABLED, DLL_ACT_HOLD, DLL_ACT_RETURN, DLL_ACT_LAND = 0, 1, 2, 3
+DLL_ACT_TERMINATE, DLL_ACT_DISARM = 5, 6
+# COM_LOW_BAT_ACT values (PX4): 0 warning, 2 land at critical, 3 return at critical and land at emergency.
+LOW_BAT_WARN, LOW_BAT_LAND, LOW_BAT_RETURN = 0, 2, 3
+
+# fmt: off
+# One line per parameter:  name, default, min, max, unit, meaning  (_i = INT32, _f = REAL32).
+VEHICLE_PARAMS: tuple[ParamDecl, ...] = (
+    # --- identity
+    _i("MAV_SYS_ID", 1, 1, 250, "", "MAVLink system id (1 + --instance; read-only)", read_only=True),
+    _i("MAV_COMP_ID", 1, 1, 1, "", "MAVLink component id of the autopilot (always 1)", read_only=True),
+    _i("MAV_TYPE", 2, 2, 2, "", "MAV_TYPE in HEARTBEAT (2 = quadrotor; read-only)", read_only=True),
+    _i("SYS_AUTOSTART", 10015, 0, 9999999, "", "PX4 airframe id (10015 = generic quad; informative only)"),
+    # --- controller
+    _i("CTRL_TYPE", 0, 0, len(CONTROLLER_KINDS) - 1, "",
+       "controller: 0 adaptive (paper), 1 non-adaptive, 2 PID; only on the ground; reloads the preset gains"),
+    _i("CTRL_PRESET", 0, 0, len(PRESETS) - 1, "",
+       "gain preset loaded into the gains: 0 default (tuned), 1 paper (Section 5); only on the ground"),
+    _f("MOT_SPIN_ARM", 0.1, 0.0, 0.3, "norm", "motor command when armed on the ground (idle), of v_max"),
+    # --- navigation (read by the mission executor, see executor.PARAM_NAMES)
+    _f("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "takeoff altitude above home when none is given"),
+    _f("NAV_ACC_RAD", 1.0, 0.05, 50.0, "m", "horizontal acceptance radius of waypoints without their own"),
+    _f("NAV_MC_ALT_RAD", 0.8, 0.05, 10.0, "m", "vertical acceptance radius of waypoints"),
+    _f("MPC_XY_CRUISE", 0.5, 0.05, 10.0, "m/s", "speed of mission legs (3-D), reposition, RTL (paper: 0.5)"),
+    _f("MPC_XY_VEL_MAX", 5.0, 0.1, 20.0, "m/s", "upper limit of any commanded speed (DO_CHANGE_SPEED, ...)"),
+    _f("MPC_TKO_SPEED", 1.0, 0.1, 5.0, "m/s", "climb speed of takeoff and of the RTL climb"),
+    _f("MPC_LAND_SPEED", 0.5, 0.1, 2.0, "m/s", "descent speed when landing"),
+    _f("RTL_RETURN_ALT", 10.0, 0.0, 150.0, "m", "RTL climbs to at least this altitude above home first"),
+    # --- commander: auto-disarm, land detector, failsafes
+    _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "auto-disarm this long after landing (<= 0: never)"),
+    _f("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s", "auto-disarm when armed without takeoff (<= 0: never)"),
+    _f("LNDMC_ALT_MAX", 0.3, 0.05, 2.0, "m", "land detector: highest altitude above home if landed"),
+    _f("LNDMC_Z_VEL_MAX", 0.25, 0.05, 2.0, "m/s", "land detector: largest vertical speed if landed"),
+    _f("LNDMC_TRIG_TIME", 0.5, 0.05, 5.0, "s", "land detector: how long the landed conditions must hold"),
+    _i("NAV_DLL_ACT", DLL_ACT_DISABLED, 0, 6, "",
+       "GCS link loss action: 0 disabled, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm"),
+    _f("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s", "GCS link loss: time without a GCS heartbeat (wall clock)"),
+    _f("COM_OF_LOSS_T", 1.0, 0.1, 60.0, "s", "offboard loss: time without a setpoint (wall clock)"),
+    _i("COM_OBL_RC_ACT", 0, 0, 7, "",
+       "offboard loss action: 0-2, 5 hold (no manual modes here), 3 return, 4 land, 6 terminate, 7 disarm"),
+    _i("COM_LOW_BAT_ACT", LOW_BAT_WARN, 0, 3, "",
+       "low battery action: 0 warn, 2 land at critical, 3 return at critical and land at emergency"),
+    # --- battery model (commander.BatteryModel)
+    _i("BAT1_N_CELLS", 3, 1, 12, "", "battery: LiPo cells in series (3S: v_max = 12 V)"),
+    _f("BAT1_CAPACITY", 5000.0, 100.0, 50000.0, "mAh", "battery: capacity"),
+    _f("BAT1_V_CHARGED", 4.2, 3.0, 4.4, "V", "battery: cell voltage when full (open circuit)"),
+    _f("BAT1_V_EMPTY", 3.5, 2.5, 4.0, "V", "battery: cell voltage when empty (open circuit)"),
+    _f("BAT1_R_INTERNAL", 0.005, 0.0, 0.2, "Ohm", "battery: internal resistance per cell"),
+    _f("BAT_I_IDLE", 0.5, 0.0, 10.0, "A", "battery model: current of the avionics (motors off)"),
+    _f("BAT_LOW_THR", 0.15, 0.05, 0.5, "norm", "battery: remaining fraction of the low warning"),
+    _f("BAT_CRIT_THR", 0.07, 0.03, 0.3, "norm", "battery: remaining fraction that is critical"),
+    _f("BAT_EMERGEN_THR", 0.05, 0.01, 0.2, "norm", "battery: remaining fraction that is an emergency"),
+)
+# fmt: on
+
+
+def gain_decls() -> tuple[ParamDecl, ...]:
+    """The controller gains (declared in ``autopilot.control.gains.PARAMS``) as parameter declarations."""
+    from autopilot.control import gains as g  # the controllers' own table
+
+    return tuple(
+        ParamDecl(
+            gp.name,
+            INT32 if gp.is_int else REAL32,
+            float(gp.default),
+            float(gp.min),
+            float(gp.max),
+            gp.unit,
+            gp.meaning,
+            group="gains",
+        )
+        for gp in g.PARAMS
+    )
+
+
+def gain_names() -> tuple[str, ...]:
+    from autopilot.control import gains as g
+
+    return tuple(gp.name for gp in g.PARAMS)
+
+
+def preset_gains(preset: str, kind: str) -> dict[str, float]:
+    """Every gain's value for a preset and controller kind (``gains.preset_values``)."""
+    from autopilot.control import gains as g
+
+    return g.preset_values(preset, kind)
+
+
+class ParamTable:
+    """The invariant, ordered set of declarations (alphabetical, like PX4)."""
+
+    def __init__(self, decls: Iterable[ParamDecl]):
+        decls = sorted(decls, key=lambda d: d.name)
+        seen: set[str] = set()
+        for d in decls:
+            d.check()
+            if d.name in seen:
+                raise ValueError(f"parameter {d.name} declared twice")
+            seen.add(d.name)
+        self.decls: tuple[ParamDecl, ...] = tuple(decls)
+        self.index: dict[str, int] = {d.name: i for i, d in enumerate(self.decls)}
+
+    def __len__(self) -> int:
+        return len(self.decls)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.index
+
+    def decl(self, name: str) -> ParamDecl:
+        return self.decls[self.index[name]]
+
+
+def default_table(with_gains: bool = True) -> ParamTable:
+    """Vehicle parameters plus (normally) the controller gains."""
+    return ParamTable(VEHICLE_PARAMS + (gain_decls() if with_gains else ()))
+
+
+# ------------------------------------------------------------------------------------------------------------
+# MAVLink value encoding
+
+
+def encode_value(ptype: int, value: float) -> float:
+    """The float that goes into PARAM_VALUE/PARAM_SET.param_value (INT32 byte-wise, REAL32 as float32)."""
+    if ptype == INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return struct.unpack("<f", struct.pack("<f", float(value)))[0]
+
+
+def decode_value(ptype: int, wire: float) -> float:
+    """Inverse of :func:`encode_value`: the parameter value carried by ``param_value`` of type ``ptype``."""
+    if ptype == INT32:
+        return float(struct.unpack("<i", struct.pack("<f", wire))[0])
+    return float(wire)
+
+
+def param_id_str(raw) -> str:
+    """A param_id field (bytes or str, NUL-padded or exactly 16 chars) as a Python string."""
+    if isinstance(raw, bytes | bytearray):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0][:NAME_MAX]
+
+
+# ------------------------------------------------------------------------------------------------------------
+# values
+
+
+class SetResult(NamedTuple):
+    ok: bool
+    value: float  # the resulting value (unchanged on failure)
+    error: int  # MAV_PARAM_ERROR_*
+    reason: str  # empty if ok
+
+
+class ParamStore:
+    """Current values of a :class:`ParamTable`, with validation and change listeners.
+
+    ``guards`` are callables ``(name, old, new) -> reason | None`` that may refuse a change (e.g. CTRL_TYPE in
+    flight). ``listeners`` are called ``(name, value)`` after every change.
+    """
+
+    def __init__(self, table: ParamTable):
+        self.table = table
+        # REAL32 values are kept as float32 can hold them, so what the GCS reads is what the vehicle uses
+        self.values: dict[str, float] = {d.name: as_type(d.ptype, d.default) for d in table.decls}
+        self.guards: list[Callable[[str, float, float], str | None]] = []
+        self.listeners: list[Callable[[str, float], None]] = []
+        self.apply_first: tuple[str, ...] = ()  # names a file applies before the rest (e.g. CTRL_TYPE)
+
+    def __getitem__(self, name: str) -> float:
+        return self.values[name]
+
+    def get(self, name: str, default: float | None = None) -> float | None:
+        return self.values.get(name, default)
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(self.values)
+
+    def validate(self, name: str, value: float, ptype: int | None = None) -> SetResult:
+        """Would setting ``name`` to ``value`` (sent as type ``ptype``) be accepted? Nothing is changed."""
+        if name not in self.table:
+            return SetResult(
+                False, math.nan, mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST, f"unknown parameter {name}"
+            )
+        d = self.table.decl(name)
+        old = self.values[name]
+        if ptype is not None and ptype != d.ptype:
+            want = "INT32" if d.ptype == INT32 else "REAL32"
+            return SetResult(
+                False,
+                old,
+                mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+                f"{name}: wrong type {ptype}, expected {want}",
+            )
+        if d.read_only:
+            return SetResult(False, old, mavlink.MAV_PARAM_ERROR_READ_ONLY, f"{name} is read-only")
+        if not math.isfinite(value):
+            return SetResult(
+                False, old, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, f"{name}: value not finite"
+            )
+        if d.ptype == INT32 and value != int(value):
+            return SetResult(
+                False, old, mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, f"{name}: not an integer"
+            )
+        if d.ptype == REAL32:
+            value = float(struct.unpack("<f", struct.pack("<f", value))[0])  # what float32 can hold
+        if not (d.min <= value <= d.max) and not _close_to_bound(value, d):
+            return SetResult(
+                False,
+                old,
+                mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+                f"{name}={value:g} out of range [{d.min:g}, {d.max:g}]",
+            )
+        value = float(min(max(value, d.min), d.max))
+        for guard in self.guards:
+            reason = guard(name, old, value)
+            if reason:
+                return SetResult(False, old, mavlink.MAV_PARAM_ERROR_PERMISSION_DENIED, reason)
+        return SetResult(True, value, mavlink.MAV_PARAM_ERROR_NO_ERROR, "")
+
+    def set(self, name: str, value: float, ptype: int | None = None, *, force: bool = False) -> SetResult:
+        """Validate and apply; listeners run only on a real change. ``force`` skips the checks (internal)."""
+        if force and name in self.table:
+            value = as_type(self.table.decl(name).ptype, value)
+            res = SetResult(True, value, mavlink.MAV_PARAM_ERROR_NO_ERROR, "")
+        else:
+            res = self.validate(name, value, ptype)
+        if res.ok and res.value != self.values[name]:
+            self.values[name] = res.value
+            for fn in self.listeners:
+                fn(name, res.value)
+        return res
+
+    # --- files ----------------------------------------------------------------------------------------------
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write every parameter as ``NAME value`` (with its unit and meaning as a comment), atomically."""
+        lines = ["# quadsil autopilot parameters: NAME value   (# comments; load with --params FILE)"]
+        for d in self.table.decls:
+            v = self.values[d.name]
+            text = str(int(v)) if d.ptype == INT32 else str(np.float32(v))  # shortest text of the float32
+            lines.append(
+                f"{d.name} {text}    # [{d.unit}] {d.meaning}"
+                if d.unit
+                else f"{d.name} {text}    # {d.meaning}"
+            )
+        tmp = f"{os.fspath(path)}.tmp"
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write("\n".join(lines) + "\n")
+        os.replace(tmp, path)
+
+    def load(self, path: str | os.PathLike, *, allow_read_only: bool = False) -> list[str]:
+        """Apply a parameter file; returns one ``file:line: why`` per bad line (good lines apply)."""
+        problems: list[str] = []
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+        entries = list(parse_param_text(text))
+        entries.sort(key=lambda e: e[1] not in self.apply_first)  # stable: file order otherwise
+        for lineno, name, raw, err in entries:
+            where = f"{os.fspath(path)}:{lineno}"
+            if err:
+                problems.append(f"{where}: {err}")
+                continue
+            if name not in self.table:
+                problems.append(f"{where}: unknown parameter {name!r}")
+                continue
+            d = self.table.decl(name)
+            if d.read_only and not allow_read_only:
+                if float(raw) != self.values[name]:
+                    problems.append(f"{where}: {name} is read-only, kept {self.values[name]:g}")
+                continue
+            res = self.set(name, raw, force=False)
+            if not res.ok:
+                problems.append(f"{where}: {res.reason}")
+        return problems
+
+    def apply(self, values: Mapping[str, float]) -> list[str]:
+        """Set several parameters; returns the reasons of those refused."""
+        return [r.reason for n, v in values.items() if not (r := self.set(n, v)).ok]
+
+
+def parse_param_text(text: str):
+    """Yield ``(lineno, name, value, error)`` for each non-empty line of a parameter file."""
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        body = line.split("#", 1)[0].strip()
+        if not body:
+            continue
+        fields = body.replace(",", " ").split()
+        if len(fields) == 5:  # QGC .params: sysid compid name value type
+            fields = fields[2:4]
+        if len(fields) != 2:
+            yield lineno, "", math.nan, f"expected 'NAME value', got {line.strip()!r}"
+            continue
+        name, raw = fields
+        try:
+            value = float(raw)
+        except ValueError:
+            yield lineno, name, math.nan, f"{name}: value {raw!r} is not a number"
+            continue
+        yield lineno, name, value, ""
+
+
+def as_type(ptype: int, value: float) -> float:
+    """The value as the parameter's type holds it: an integer, or the nearest float32."""
+    if ptype == INT32:
+        return float(int(value))
+    return float(struct.unpack("<f", struct.pack("<f", float(value)))[0])
+
+
+def _close_to_bound(value: float, d: ParamDecl) -> bool:
+    """float32 rounding of a bound (e.g. 0.1) must not make the bound itself unsettable."""
+    tol = 1e-6 * max(1.0, abs(d.min), abs(d.max))
+    return d.min - tol <= value <= d.max + tol

@@ -1,0 +1,327 @@
+"""Command protocol (checklist §3): COMMAND_LONG / COMMAND_INT → exactly one COMMAND_ACK each.
+
+Rules:
+
+- Only commands for us are answered: ``target_system`` = our sysid (or 0, broadcast) and ``target_component``
+  = 1 (or 0); anything else is not ours and is ignored, as the spec says.
+- Every received command — retransmissions included — gets exactly one COMMAND_ACK, addressed to the sender
+  (``target_system/target_component`` = its ids), ``progress`` 255, sent before any message the command asks
+  for. Handlers are idempotent, so a retransmission re-executes harmlessly (arm when armed ⇒ ACCEPTED, no
+  second arming).
+- Unknown commands ⇒ ``MAV_RESULT_UNSUPPORTED`` at once. Wrong or out-of-range parameters ⇒ ``DENIED`` plus a
+  STATUSTEXT saying why. An exception inside a handler ⇒ ``FAILED`` plus STATUSTEXT; the process goes on.
+- COMMAND_INT position commands take x/y as degE7 and z by frame: GLOBAL(_INT) = AMSL,
+  GLOBAL_RELATIVE_ALT(_INT) = above home; other frames ⇒ ``MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME``.
+  COMMAND_LONG positions are degrees and AMSL (PX4). NaN (and, for MAVProxy's zeros, 0 lat/lon; INT32_MAX in
+  COMMAND_INT) mean "keep".
+
+Commands: COMPONENT_ARM_DISARM (force 21196/2989), NAV_TAKEOFF (param7 AMSL, PX4), NAV_LAND (here),
+NAV_RETURN_TO_LAUNCH, NAV_LOITER_UNLIM (Hold), MISSION_START, DO_SET_MODE, DO_CHANGE_SPEED, DO_REPOSITION,
+DO_SET_MISSION_CURRENT, DO_PAUSE_CONTINUE, DO_SET_HOME, GET_HOME_POSITION, PREFLIGHT_STORAGE,
+DO_FLIGHTTERMINATION, PREFLIGHT_REBOOT_SHUTDOWN, SET_MESSAGE_INTERVAL, GET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
+REQUEST_AUTOPILOT_CAPABILITIES, REQUEST_PROTOCOL_VERSION.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from autopilot import commander as cmdr
+from autopilot.commander import FORCE_MAGIC, Decision, Mode, denied
+from autopilot.services import streams
+from quadsil_common.mav import mavlink
+
+M = mavlink
+INT32_MAX = 2**31 - 1
+AMSL_FRAMES = (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT)
+RELATIVE_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+
+# MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME = 9 (common.xml) is newer than pymavlink's generated dialect here
+RESULT_UNSUPPORTED_FRAME = getattr(M, "MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME", 9)
+UNSUPPORTED = Decision(M.MAV_RESULT_UNSUPPORTED)
+FAILED = M.MAV_RESULT_FAILED
+
+
+def command_name(cmd: int) -> str:
+    e = M.enums["MAV_CMD"].get(cmd)
+    return e.name.replace("MAV_CMD_", "") if e is not None else f"command {cmd}"
+
+
+@dataclass
+class Ctx:
+    """One received command, normalised (COMMAND_INT positions in degrees and metres)."""
+
+    msg: object
+    link: object
+    addr: tuple
+    command: int
+    params: tuple  # param1..param7 (COMMAND_INT: x, y as degrees, z as is)
+    is_int: bool
+    frame: int
+
+    def p(self, i: int) -> float:
+        v = self.params[i - 1]
+        return float(v) if v is not None else math.nan
+
+
+def _ctx(msg, link, addr) -> Ctx:
+    if msg.get_msgId() == M.MAVLINK_MSG_ID_COMMAND_INT:
+        lat = math.nan if msg.x in (0, INT32_MAX) else msg.x / 1e7
+        lon = math.nan if msg.y in (0, INT32_MAX) else msg.y / 1e7
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, lat, lon, msg.z)
+        return Ctx(msg, link, addr, msg.command, params, True, msg.frame)
+    params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+    return Ctx(msg, link, addr, msg.command, params, False, M.MAV_FRAME_GLOBAL)
+
+
+class CommandService:
+    """Dispatch of MAV_CMD ids to handlers; ``v`` is the runtime's vehicle (see autopilot.runtime.Vehicle)."""
+
+    def __init__(self, v):
+        self.v = v
+        self.handlers: dict[int, Callable[[Ctx], Decision | tuple[Decision, list]]] = {
+            M.MAV_CMD_COMPONENT_ARM_DISARM: self.arm_disarm,
+            M.MAV_CMD_NAV_TAKEOFF: self.takeoff,
+            M.MAV_CMD_NAV_LAND: lambda c: self.v.flight.land(self.v.sim_time_s),
+            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda c: self.v.flight.return_to_launch(self.v.sim_time_s),
+            M.MAV_CMD_NAV_LOITER_UNLIM: lambda c: self.v.flight.hold(self.v.sim_time_s),
+            M.MAV_CMD_MISSION_START: self.mission_start,
+            M.MAV_CMD_DO_SET_MODE: self.do_set_mode,
+            M.MAV_CMD_DO_CHANGE_SPEED: lambda c: self.v.flight.change_speed(self.v.sim_time_s, c.p(2)),
+            M.MAV_CMD_DO_REPOSITION: self.reposition,
+            M.MAV_CMD_DO_SET_MISSION_CURRENT: self.set_mission_current,
+            M.MAV_CMD_DO_PAUSE_CONTINUE: self.pause_continue,
+            M.MAV_CMD_DO_SET_HOME: self.set_home,
+            M.MAV_CMD_GET_HOME_POSITION: lambda c: self._reply_with(c, M.MAVLINK_MSG_ID_HOME_POSITION),
+            M.MAV_CMD_PREFLIGHT_STORAGE: self.storage,
+            M.MAV_CMD_DO_FLIGHTTERMINATION: self.terminate,
+            M.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self.reboot,
+            M.MAV_CMD_SET_MESSAGE_INTERVAL: self.set_interval,
+            M.MAV_CMD_GET_MESSAGE_INTERVAL: self.get_interval,
+            M.MAV_CMD_REQUEST_MESSAGE: self.request_message,
+            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda c: self._reply_with(
+                c, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+            ),
+            M.MAV_CMD_REQUEST_PROTOCOL_VERSION: lambda c: self._reply_with(c, 300),
+        }
+        self.acks_sent = 0
+        self.failures = 0
+
+    # --- plumbing -------------------------------------------------------------------------------------------
+    def for_me(self, msg) -> bool:
+        return msg.target_system in (self.v.sysid, 0) and msg.target_component in (
+            self.v.compid,
+            M.MAV_COMP_ID_ALL,
+        )
+
+    def handle(self, msg, link, addr) -> None:
+        """One COMMAND_LONG / COMMAND_INT: run it, send its single COMMAND_ACK, then any reply messages."""
+        if not self.for_me(msg):
+            return
+        ctx = _ctx(msg, link, addr)
+        handler = self.handlers.get(ctx.command)
+        replies: list = []
+        outbox_before = len(self.v.flight.commander.outbox)
+        if handler is None:
+            decision = UNSUPPORTED
+        else:
+            try:
+                out = handler(ctx)
+                decision, replies = (out, []) if isinstance(out, Decision) else out
+                if not isinstance(decision, Decision):
+                    raise TypeError(f"handler returned {decision!r}")
+            except Exception as e:  # noqa: BLE001 - a bad command must never take the vehicle down
+                self.failures += 1
+                print(
+                    f"autopilot: {command_name(ctx.command)} failed:\n{traceback.format_exc()}",
+                    file=sys.stderr,
+                )
+                decision = Decision(FAILED, f"internal error: {type(e).__name__}")
+        self.ack(ctx, decision.result)
+        announced = len(self.v.flight.commander.outbox) > outbox_before
+        if decision.reason and not decision.ok and not announced:
+            sev = M.MAV_SEVERITY_WARNING if decision.result != FAILED else M.MAV_SEVERITY_ERROR
+            self.v.say(sev, f"{command_name(ctx.command)}: {decision.reason}")
+        for m, to_all in replies:
+            if to_all:
+                self.v.broadcast(m)
+            else:
+                self.v.send(m, link, addr)
+
+    def ack(self, ctx: Ctx, result: int) -> None:
+        m = ctx.msg
+        self.v.send(
+            M.MAVLink_command_ack_message(
+                command=ctx.command,
+                result=result,
+                progress=255,
+                result_param2=0,
+                target_system=m.get_srcSystem(),
+                target_component=m.get_srcComponent(),
+            ),
+            ctx.link,
+            ctx.addr,
+        )
+        self.acks_sent += 1
+
+    def _reply_with(self, c: Ctx, msg_id: int, to_all: bool = False):
+        msg = streams.build(self.v, msg_id)
+        if msg is None:
+            return Decision(M.MAV_RESULT_TEMPORARILY_REJECTED, f"message {msg_id} not available yet")
+        return cmdr.ACCEPTED, [(msg, to_all)]
+
+    # --- handlers -------------------------------------------------------------------------------------------
+    def arm_disarm(self, c: Ctx) -> Decision:
+        f, t = self.v.flight, self.v.sim_time_s
+        force = int(round(c.p(2))) in FORCE_MAGIC if math.isfinite(c.p(2)) else False
+        if c.p(1) == 1.0:
+            return f.arm(t, force)
+        if c.p(1) == 0.0:
+            return f.disarm(t, force)
+        return denied(f"param1 must be 0 or 1, got {c.p(1):g}")
+
+    def takeoff(self, c: Ctx) -> Decision:
+        f = self.v.flight
+        alt = c.p(7)
+        if c.is_int and math.isfinite(alt):
+            if c.frame in RELATIVE_FRAMES:
+                alt = f.home_amsl_m() + alt
+            elif c.frame not in AMSL_FRAMES:
+                return Decision(RESULT_UNSUPPORTED_FRAME, f"frame {c.frame}")
+        return f.takeoff(self.v.sim_time_s, alt)
+
+    def mission_start(self, c: Ctx) -> Decision:
+        first = c.p(1)
+        seq = int(first) if math.isfinite(first) and first > 0 else None
+        return self.v.flight.start_mission(self.v.sim_time_s, seq)
+
+    def do_set_mode(self, c: Ctx) -> Decision:
+        base, p2, p3 = c.p(1), c.p(2), c.p(3)
+        if not math.isfinite(base) or not int(base) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return denied("only custom (PX4) modes: set param1 bit 0")
+        if not math.isfinite(p2):
+            return denied("param2 (main mode) missing")
+        if p2 > 255:
+            mode = Mode.from_custom(int(p2))
+            what = f"custom_mode {int(p2)}"
+        else:
+            sub = int(p3) if math.isfinite(p3) else 0
+            mode = Mode.from_main_sub(int(p2), sub)
+            what = f"main {int(p2)} sub {sub}"
+        if mode is None:
+            return denied(f"mode {what} not supported")
+        return self.v.flight.set_mode(mode, self.v.sim_time_s)
+
+    def reposition(self, c: Ctx) -> Decision:
+        f = self.v.flight
+        lat, lon, alt = c.p(5), c.p(6), c.p(7)
+        if c.is_int and c.frame not in AMSL_FRAMES + RELATIVE_FRAMES:
+            return Decision(RESULT_UNSUPPORTED_FRAME, f"frame {c.frame}")
+        if not c.is_int and (lat == 0.0 and lon == 0.0):
+            lat = lon = math.nan
+        here = f.here()
+        if math.isfinite(lat) and math.isfinite(lon):
+            n, e, _ = f.global_to_ned(lat, lon, f.origin.alt_amsl_m)
+        else:
+            n, e = here[0], here[1]
+        if math.isfinite(alt):
+            alt_amsl = f.home_amsl_m() + alt if c.is_int and c.frame in RELATIVE_FRAMES else alt
+            d = f.amsl_to_ned_z(alt_amsl)
+        else:
+            d = math.nan
+        speed = c.p(1) if math.isfinite(c.p(1)) and c.p(1) > 0 else math.nan
+        return f.reposition(self.v.sim_time_s, (n, e, d), speed, c.p(4))
+
+    def set_mission_current(self, c: Ctx):
+        f = self.v.flight
+        seq = c.p(1)
+        if not math.isfinite(seq) or seq == -1:
+            seq = f.mission_current()[0]
+        d = f.set_mission_current(self.v.sim_time_s, int(seq), reset=c.p(2) == 1.0)
+        if d.ok:
+            return d, [(streams.mission_current(self.v), True)]
+        return d
+
+    def pause_continue(self, c: Ctx) -> Decision:
+        if c.p(1) not in (0.0, 1.0):
+            return denied(f"param1 must be 0 (pause) or 1 (continue), got {c.p(1):g}")
+        return self.v.flight.pause_continue(self.v.sim_time_s, resume=c.p(1) == 1.0)
+
+    def set_home(self, c: Ctx):
+        f = self.v.flight
+        if c.p(1) == 1.0:
+            d = f.set_home(None)
+        else:
+            lat, lon, alt = c.p(5), c.p(6), c.p(7)
+            if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
+                return denied("lat/lon/alt required when param1 = 0")
+            if c.is_int and c.frame in RELATIVE_FRAMES:
+                alt = f.home_amsl_m() + alt
+            elif c.is_int and c.frame not in AMSL_FRAMES:
+                return Decision(RESULT_UNSUPPORTED_FRAME, f"frame {c.frame}")
+            d = f.set_home(f.global_to_ned(lat, lon, alt))
+        if d.ok:
+            home = streams.home_position(self.v)
+            return d, [(home, True)] if home is not None else []
+        return d
+
+    def storage(self, c: Ctx) -> Decision:
+        action = c.p(1)
+        if action == 1.0:
+            return self.v.save_params()
+        if action == 0.0:
+            return self.v.load_params()
+        if action == 2.0:
+            return self.v.reset_params()
+        if math.isnan(action) or action < 0:  # param1 "no action" (-1 or NaN): e.g. mission storage only
+            return cmdr.ACCEPTED
+        return denied(f"param1 {action:g}: use 0 read, 1 write, 2 reset")
+
+    def terminate(self, c: Ctx) -> Decision:
+        if c.p(1) >= 0.5:
+            return self.v.flight.terminate(self.v.sim_time_s)
+        return cmdr.ACCEPTED
+
+    def reboot(self, c: Ctx) -> Decision:
+        action = c.p(1)
+        if action in (0.0,) or math.isnan(action):
+            return cmdr.ACCEPTED
+        if action not in (1.0, 2.0):
+            return Decision(M.MAV_RESULT_UNSUPPORTED, "only reboot (1) and shutdown (2)")
+        if self.v.flight.commander.armed:
+            return denied("disarm first")
+        self.v.request_restart(shutdown=action == 2.0)
+        return cmdr.ACCEPTED
+
+    def set_interval(self, c: Ctx) -> Decision:
+        msg_id, interval = c.p(1), c.p(2)
+        if not math.isfinite(msg_id):
+            return denied("param1 (message id) missing")
+        reason = self.v.streams_of(c.link).set_interval_us(int(msg_id), interval)
+        return denied(reason) if reason else cmdr.ACCEPTED
+
+    def get_interval(self, c: Ctx):
+        msg_id = int(c.p(1)) if math.isfinite(c.p(1)) else -1
+        us = self.v.streams_of(c.link).interval_us(msg_id)
+        return cmdr.ACCEPTED, [
+            (M.MAVLink_message_interval_message(message_id=msg_id & 0xFFFF, interval_us=us), False)
+        ]
+
+    def request_message(self, c: Ctx):
+        if not math.isfinite(c.p(1)):
+            return denied("param1 (message id) missing")
+        msg_id = int(c.p(1))
+        to_all = c.p(7) == 2.0
+        if msg_id == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
+            return self.get_interval(
+                Ctx(c.msg, c.link, c.addr, c.command, (c.p(2),) + c.params[1:], c.is_int, c.frame)
+            )
+        if msg_id == M.MAVLINK_MSG_ID_PARAM_VALUE:
+            return UNSUPPORTED  # use PARAM_REQUEST_READ
+        if not streams.can_build(msg_id):
+            return UNSUPPORTED
+        return self._reply_with(c, msg_id, to_all)

@@ -1,0 +1,460 @@
+"""Telemetry streams (checklist §5): message builders, PX4-like default rates per link, message intervals.
+
+Rates are in **simulated** time (a stream at 15 Hz sends 15 messages per simulated second, so it scales with
+the simulator's ``--speed``); when the simulator is stalled or absent the runtime advances the stream clock
+with the wall clock, so a GCS keeps seeing telemetry. Each link has its own :class:`StreamScheduler`: the GCS
+link starts with PX4's ``MAVLINK_MODE_NORMAL`` rates, the API link with (trimmed) ``MAVLINK_MODE_ONBOARD``
+rates, and ``SET_MESSAGE_INTERVAL`` changes the rate on the link it arrives on (−1 off, 0 default, > 0
+interval in µs).
+
+Builders take the runtime's vehicle object ``v`` (duck-typed: ``v.flight``, ``v.sim_time_s``, ``v.odometry``,
+``v.gps``...) and return a message, or None when there is nothing to say yet (e.g. no HIL_GPS received).
+
+Content notes: positions, attitude and velocities are the ground truth the controller uses (ODOMETRY), global
+coordinates from the shared origin (``quadsil_common.geo``); GPS_RAW_INT is the simulator's raw HIL_GPS;
+SERVO_OUTPUT_RAW is 1000 + 1000·cmd µs per motor; POSITION_TARGET_LOCAL_NED is the controller's P_d and ψ_d;
+SYS_STATUS' ``PREARM_CHECK`` health bit is set when arming would pass (MAVSDK ``is_armable``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from autopilot.mission.protocol import mission_current_message
+from autopilot.services.identity import autopilot_version, heartbeat, protocol_version
+from quadsil_common.mav import mavlink
+
+M = mavlink
+UINT16_MAX = 65535
+INT16_MAX = 32767
+
+NORMAL_RATES_HZ: dict[int, float] = {  # PX4 MAVLINK_MODE_NORMAL (GCS link, 14550)
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 1.0,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 1.5,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+}
+ONBOARD_RATES_HZ: dict[
+    int, float
+] = {  # PX4 MAVLINK_MODE_ONBOARD (API link, 14540), trimmed for a Python vehicle
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 10.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+}
+LINK_DEFAULTS = {"normal": NORMAL_RATES_HZ, "onboard": ONBOARD_RATES_HZ}
+
+SENSORS = (
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | M.MAV_SYS_STATUS_SENSOR_GPS
+    | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+    | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | M.MAV_SYS_STATUS_AHRS
+    | M.MAV_SYS_STATUS_SENSOR_BATTERY
+    | M.MAV_SYS_STATUS_PREARM_CHECK
+)
+_SIM_SENSORS = (
+    M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | M.MAV_SYS_STATUS_AHRS
+)
+
+
+class StreamScheduler:
+    """Per-link message intervals on the stream clock (seconds); ``due(t)`` returns the ids to send now."""
+
+    def __init__(self, defaults_hz: dict[int, float], min_interval_s: float = 0.0):
+        self.defaults_s = {mid: 1.0 / hz for mid, hz in defaults_hz.items() if hz > 0}
+        self.interval_s: dict[int, float] = dict(self.defaults_s)
+        self.next_due: dict[int, float] = {}
+        self.min_interval_s = min_interval_s
+
+    def set_interval_us(self, msg_id: int, interval_us: float) -> str | None:
+        """SET_MESSAGE_INTERVAL: −1 disable, 0 default, > 0 interval. Returns a refusal reason or None."""
+        if msg_id not in BUILDERS:
+            return f"message {msg_id} cannot be streamed"
+        if not math.isfinite(interval_us):
+            return "interval not a number"
+        if interval_us == -1:
+            self.interval_s.pop(msg_id, None)
+        elif interval_us == 0:
+            if msg_id in self.defaults_s:
+                self.interval_s[msg_id] = self.defaults_s[msg_id]
+            else:
+                self.interval_s.pop(msg_id, None)
+        elif interval_us > 0:
+            s = interval_us * 1e-6
+            if s < self.min_interval_s * 0.999:
+                return f"interval {interval_us:.0f} us shorter than the control period"
+            self.interval_s[msg_id] = s
+        else:
+            return f"interval {interval_us:g} us invalid"
+        self.next_due.pop(msg_id, None)
+        return None
+
+    def interval_us(self, msg_id: int) -> int:
+        """MESSAGE_INTERVAL.interval_us: −1 disabled, 0 not available, else µs."""
+        if msg_id in self.interval_s:
+            return int(round(self.interval_s[msg_id] * 1e6))
+        return -1 if msg_id in BUILDERS or msg_id == M.MAVLINK_MSG_ID_HEARTBEAT else 0
+
+    def due(self, t_s: float) -> list[int]:
+        out = []
+        for mid, period in self.interval_s.items():
+            nxt = self.next_due.get(mid)
+            if nxt is None or t_s >= nxt - 1e-9 or t_s < nxt - 2 * period:  # (time went backwards: re-arm)
+                out.append(mid)
+                nxt = t_s + period if nxt is None or t_s < nxt - 2 * period else nxt + period
+                if nxt <= t_s:
+                    nxt = t_s + period  # fell behind: no burst
+                self.next_due[mid] = nxt
+        return out
+
+
+# ------------------------------------------------------------------------------------------------------------
+# builders
+
+
+def _boot_ms(v) -> int:
+    return (v.sim_time_usec // 1000) & 0xFFFFFFFF
+
+
+def _meas(v):
+    return v.flight.meas
+
+
+def sys_status(v):
+    c = v.flight.commander
+    b = c.battery.state
+    health = SENSORS
+    if not (c.sim_alive and c.state_valid):
+        health &= ~_SIM_SENSORS
+    if not v.gps_ok():
+        health &= ~M.MAV_SYS_STATUS_SENSOR_GPS
+    if c.prearm_failures() and not c.armed:
+        health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
+    if c.failsafes and any(f.name.startswith("BATTERY") for f in c.failsafes):
+        health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+    volt = int(b.voltage_v * 1000) if math.isfinite(b.voltage_v) else UINT16_MAX
+    return M.MAVLink_sys_status_message(
+        onboard_control_sensors_present=SENSORS,
+        onboard_control_sensors_enabled=SENSORS,
+        onboard_control_sensors_health=health,
+        load=int(min(v.load, 1.0) * 1000),
+        voltage_battery=min(volt, UINT16_MAX),
+        current_battery=int(b.current_a * 100),
+        battery_remaining=int(round(b.remaining * 100)),
+        drop_rate_comm=0,
+        errors_comm=v.bad_packets() & 0xFFFF,
+        errors_count1=0,
+        errors_count2=0,
+        errors_count3=0,
+        errors_count4=0,
+        onboard_control_sensors_present_extended=0,
+        onboard_control_sensors_enabled_extended=0,
+        onboard_control_sensors_health_extended=0,
+    )
+
+
+def system_time(v):
+    return M.MAVLink_system_time_message(time_unix_usec=int(time.time() * 1e6), time_boot_ms=_boot_ms(v))
+
+
+def gps_raw_int(v):
+    g = v.gps
+    if g is None:
+        return None
+    return M.MAVLink_gps_raw_int_message(
+        time_usec=int(g.time_usec),
+        fix_type=g.fix_type,
+        lat=g.lat,
+        lon=g.lon,
+        alt=g.alt,
+        eph=g.eph,
+        epv=g.epv,
+        vel=g.vel,
+        cog=g.cog,
+        satellites_visible=g.satellites_visible,
+        alt_ellipsoid=0,
+        h_acc=0,
+        v_acc=0,
+        vel_acc=0,
+        hdg_acc=0,
+        yaw=0,
+    )
+
+
+def attitude(v):
+    m = _meas(v)
+    if m is None:
+        return None
+    e, w = m.euler_rad, m.omega_frd_rad_s
+    return M.MAVLink_attitude_message(
+        time_boot_ms=_boot_ms(v),
+        roll=e[0],
+        pitch=e[1],
+        yaw=e[2],
+        rollspeed=w[0],
+        pitchspeed=w[1],
+        yawspeed=w[2],
+    )
+
+
+def attitude_quaternion(v):
+    m, odo = _meas(v), v.odometry
+    if m is None or odo is None:
+        return None
+    w = m.omega_frd_rad_s
+    return M.MAVLink_attitude_quaternion_message(
+        time_boot_ms=_boot_ms(v),
+        q1=odo.q[0],
+        q2=odo.q[1],
+        q3=odo.q[2],
+        q4=odo.q[3],
+        rollspeed=w[0],
+        pitchspeed=w[1],
+        yawspeed=w[2],
+        repr_offset_q=[0.0] * 4,
+    )
+
+
+def local_position_ned(v):
+    m = _meas(v)
+    if m is None:
+        return None
+    p, vel = m.p_ned_m, m.v_ned_m_s
+    return M.MAVLink_local_position_ned_message(
+        time_boot_ms=_boot_ms(v), x=p[0], y=p[1], z=p[2], vx=vel[0], vy=vel[1], vz=vel[2]
+    )
+
+
+def _heading_cdeg(yaw_rad: float) -> int:
+    return int(round(math.degrees(yaw_rad) * 100)) % 36000
+
+
+def global_position_int(v):
+    m = _meas(v)
+    if m is None:
+        return None
+    f = v.flight
+    lat, lon, alt = f.ned_to_global(m.p_ned_m)
+    rel = float(f.home_ned[2] - m.p_ned_m[2])
+    vel = m.v_ned_m_s
+    return M.MAVLink_global_position_int_message(
+        time_boot_ms=_boot_ms(v),
+        lat=int(round(lat * 1e7)),
+        lon=int(round(lon * 1e7)),
+        alt=int(round(alt * 1000)),
+        relative_alt=int(round(rel * 1000)),
+        vx=int(round(vel[0] * 100)),
+        vy=int(round(vel[1] * 100)),
+        vz=int(round(vel[2] * 100)),
+        hdg=_heading_cdeg(m.euler_rad[2]),
+    )
+
+
+def servo_output_raw(v):
+    cmd = v.flight.motor_cmd
+    raw = [int(round(1000 + 1000 * float(min(max(c, 0.0), 1.0)))) for c in cmd[:4]] + [0] * 12
+    return M.MAVLink_servo_output_raw_message(v.sim_time_usec & 0xFFFFFFFF, 0, *raw)
+
+
+def mission_current(v):
+    seq, total, state, in_mode = v.flight.mission_current()
+    return mission_current_message(seq, total, state, in_mode)
+
+
+def vfr_hud(v):
+    m = _meas(v)
+    if m is None:
+        return None
+    vel = m.v_ned_m_s
+    gs = math.hypot(vel[0], vel[1])
+    _, _, alt = v.flight.ned_to_global(m.p_ned_m)
+    thr = int(round(100 * float(np.mean(v.flight.motor_cmd))))
+    return M.MAVLink_vfr_hud_message(
+        airspeed=gs,
+        groundspeed=gs,
+        heading=_heading_cdeg(m.euler_rad[2]) // 100,
+        throttle=thr,
+        alt=alt,
+        climb=-vel[2],
+    )
+
+
+POSITION_TARGET_MASK = (
+    M.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)  # = 2552: position + yaw
+
+
+def position_target_local_ned(v):
+    f = v.flight
+    if f.meas is None:
+        return None
+    p, yaw = (f.ref.p_ned_m, f.ref.psi_rad) if f.active else (f.here(), f.yaw_here())
+    return M.MAVLink_position_target_local_ned_message(
+        time_boot_ms=_boot_ms(v),
+        coordinate_frame=M.MAV_FRAME_LOCAL_NED,
+        type_mask=POSITION_TARGET_MASK,
+        x=p[0],
+        y=p[1],
+        z=p[2],
+        vx=0.0,
+        vy=0.0,
+        vz=0.0,
+        afx=0.0,
+        afy=0.0,
+        afz=0.0,
+        yaw=yaw,
+        yaw_rate=0.0,
+    )
+
+
+def battery_status(v):
+    c = v.flight.commander
+    b = c.battery.state
+    n = int(v.flight.prm["BAT1_N_CELLS"])
+    cell_mv = int(b.cell_v * 1000) if math.isfinite(b.cell_v) else UINT16_MAX
+    cells = [cell_mv] * min(n, 10) + [UINT16_MAX] * (10 - min(n, 10))
+    prm = v.flight.prm
+    if b.remaining <= prm["BAT_EMERGEN_THR"]:
+        charge = M.MAV_BATTERY_CHARGE_STATE_EMERGENCY
+    elif b.remaining <= prm["BAT_CRIT_THR"]:
+        charge = M.MAV_BATTERY_CHARGE_STATE_CRITICAL
+    elif b.remaining <= prm["BAT_LOW_THR"]:
+        charge = M.MAV_BATTERY_CHARGE_STATE_LOW
+    else:
+        charge = M.MAV_BATTERY_CHARGE_STATE_OK
+    # seconds left at the present current: remaining charge (mAh · 3.6 = A·s) / A
+    t_left = int(b.remaining * prm["BAT1_CAPACITY"] * 3.6 / b.current_a) if b.current_a > 0.1 else 0
+    return M.MAVLink_battery_status_message(
+        id=0,
+        battery_function=M.MAV_BATTERY_FUNCTION_ALL,
+        type=M.MAV_BATTERY_TYPE_LIPO,
+        temperature=INT16_MAX,
+        voltages=cells,
+        current_battery=int(b.current_a * 100),
+        current_consumed=int(b.consumed_mah),
+        energy_consumed=-1,
+        battery_remaining=int(round(b.remaining * 100)),
+        time_remaining=t_left,
+        charge_state=charge,
+        voltages_ext=[0] * 4,
+        mode=0,
+        fault_bitmask=0,
+    )
+
+
+def home_position(v):
+    f = v.flight
+    h = f.commander.home
+    if h is None:
+        return None
+    lat, lon, alt = f.ned_to_global(h.p_ned_m)
+    x, y, z = h.p_ned_m
+    half = h.yaw_rad / 2.0
+    return M.MAVLink_home_position_message(
+        latitude=int(round(lat * 1e7)),
+        longitude=int(round(lon * 1e7)),
+        altitude=int(round(alt * 1000)),
+        x=x,
+        y=y,
+        z=z,
+        q=[math.cos(half), 0.0, 0.0, math.sin(half)],
+        approach_x=0.0,
+        approach_y=0.0,
+        approach_z=0.0,
+        time_usec=v.sim_time_usec,
+    )
+
+
+def gps_global_origin(v):
+    o = v.flight.origin
+    return M.MAVLink_gps_global_origin_message(
+        latitude=int(round(o.lat_deg * 1e7)),
+        longitude=int(round(o.lon_deg * 1e7)),
+        altitude=int(round(o.alt_amsl_m * 1000)),
+        time_usec=v.sim_time_usec,
+    )
+
+
+def extended_sys_state(v):
+    return M.MAVLink_extended_sys_state_message(
+        vtol_state=M.MAV_VTOL_STATE_UNDEFINED, landed_state=v.flight.commander.landed_state()
+    )
+
+
+BUILDERS: dict[int, Callable] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: lambda v: heartbeat(v.flight.commander),
+    M.MAVLINK_MSG_ID_SYS_STATUS: sys_status,
+    M.MAVLINK_MSG_ID_SYSTEM_TIME: system_time,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: gps_raw_int,
+    M.MAVLINK_MSG_ID_ATTITUDE: attitude,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: attitude_quaternion,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: local_position_ned,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: global_position_int,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: servo_output_raw,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: mission_current,
+    M.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: position_target_local_ned,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
+    M.MAVLINK_MSG_ID_HOME_POSITION: home_position,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: gps_global_origin,
+}
+
+# Only on request (REQUEST_MESSAGE), never streamed
+ON_REQUEST: dict[int, Callable] = {
+    M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: lambda v: autopilot_version(v.sysid),
+    300: lambda v: protocol_version(),  # PROTOCOL_VERSION
+}
+
+
+def build(v, msg_id: int):
+    """The message ``msg_id`` now (None: nothing to send yet); KeyError if the vehicle cannot build it."""
+    fn = BUILDERS.get(msg_id) or ON_REQUEST[msg_id]
+    return fn(v)
+
+
+def can_build(msg_id: int) -> bool:
+    return msg_id in BUILDERS or msg_id in ON_REQUEST

@@ -1,0 +1,617 @@
+"""`quadsil fly`: fly the paper's rectangular mission (or a mission file) on a running vehicle and report.
+
+    quadsil fly [--connect URL] [--case case1|case2] [--size M] [--altitude M] [--speed M/S]
+                [--mission FILE] [--controller adaptive|nonadaptive|pid] [--tlog PATH] [--timeout S]
+                [--plot DIR]
+
+``--connect`` is a pymavlink URL. The default ``udpin:127.0.0.1:14540`` listens where vehicle 0 sends its
+API link (PX4 SITL's offboard port, 14540+N for instance N); ``udpout:127.0.0.1:14580`` talks to the API port
+of the vehicle instead (the vehicle answers any peer). Start a vehicle first with ``quadsil up``.
+
+The script reads like a flight: connect → wait until the vehicle is ready to arm (GPS and pre-arm bits in
+SYS_STATUS, a HOME_POSITION) → choose the controller (PARAM_SET CTRL_TYPE, echo checked) → upload → arm →
+MISSION_START → print each MISSION_ITEM_REACHED and every 10 s of vehicle time the position and tracking error
+→ wait for EXTENDED_SYS_STATE ON_GROUND and the disarm → compute the tracking metrics → save the .tlog.
+Any failure ends it with a non-zero exit and the reason: the MAV_MISSION code of a rejected upload, the
+STATUSTEXT of a denied arming, a timeout, a lost vehicle.
+
+Missions: ``--case case2`` is the paper's vertical square (Eq. 56) in the north–up plane, ``case1`` quadsil's
+horizontal twin (the seed lacks Eq. 55), both built by :func:`autopilot.mission.files.rectangle_mission`
+starting at the vehicle's home: DO_CHANGE_SPEED(--speed), NAV_TAKEOFF(--altitude), four corners, NAV_LAND.
+``--mission FILE`` flies a QGC ``.plan`` or ``QGC WPL 110`` file instead (``--speed`` then sets
+MPC_XY_CRUISE); a mission without a final LAND/RTL is followed by a NAV_LAND command when it completes.
+
+Metrics (:class:`gcs_scripts.metrics.TrackingMetrics`), over the rectangle's legs only — from the
+MISSION_ITEM_REACHED of the square's first corner (the takeoff point, where leg 1 starts) to that of the last
+corner:
+
+- position error ``|P − P_d|``: LOCAL_POSITION_NED against POSITION_TARGET_LOCAL_NED (the vehicle's reference
+  P_d), the reference interpolated linearly at each position's ``time_boot_ms`` (both are requested at the
+  same rate, so they come from the same control step and the interpolation is exact);
+- attitude error: ATTITUDE against ATTITUDE_TARGET when the vehicle sends it, else reported unavailable;
+- energy: ∫ V·I dt of SYS_STATUS' battery voltage and current (the vehicle's battery model), torque: not on
+  MAVLink (unavailable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.mission.files import MissionFileError, read_mission_file, rectangle_mission
+from autopilot.mission.plan import MissionItem
+from gcs_scripts.gcs_client import (
+    INT32,
+    REAL32,
+    CommandFailed,
+    GcsClient,
+    GcsError,
+    MissionRejected,
+    enum_name,
+)
+from gcs_scripts.metrics import TrackingMetrics, tracking_metrics
+from quadsil_common.geo import Origin
+from quadsil_common.mav import mavlink
+
+M = mavlink
+DEFAULT_CONNECT = "udpin:127.0.0.1:14540"
+CONTROLLERS = {"adaptive": 0, "nonadaptive": 1, "pid": 2}  # CTRL_TYPE values (autopilot.params)
+CONTROLLER_NAMES = {v: k for k, v in CONTROLLERS.items()}
+CASES = {"case1": "horizontal square (quadsil's Eq. 55)", "case2": "vertical square (the paper's Eq. 56)"}
+TELEMETRY_HZ = 25.0  # LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE(_TARGET): a multiple of 4 ms
+PROGRESS_EVERY_S = 10.0  # vehicle time between progress lines
+READY_TIMEOUT_S = 30.0
+DISARM_WAIT_S = 5.0  # wall seconds after touchdown before the script disarms itself
+LAND_ITEMS = (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+READY_BITS = M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_PREARM_CHECK
+
+
+class FlightError(GcsError):
+    """The flight could not be completed; the message says why."""
+
+
+def command_name(command: int) -> str:
+    return enum_name("MAV_CMD", command).replace("MAV_CMD_", "")
+
+
+def euler_from_quaternion(q: Sequence[float]) -> tuple[float, float, float]:
+    """ZYX Euler angles (roll, pitch, yaw) of a unit quaternion (w, x, y, z), body FRD → NED."""
+    w, x, y, z = (float(v) for v in q)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+@dataclass
+class FlightRecord:
+    """Time series of one flight, keyed by the vehicle's ``time_boot_ms``; filled by :meth:`on_message`."""
+
+    sysid: int
+    position: list = field(default_factory=list)  # (t_ms, x, y, z) NED m
+    target: list = field(default_factory=list)  # (t_ms, x, y, z, yaw)
+    attitude: list = field(default_factory=list)  # (t_ms, roll, pitch, yaw) rad
+    attitude_target: list = field(default_factory=list)  # (t_ms, roll, pitch, yaw) rad
+    power: list = field(default_factory=list)  # (t_ms, W) from SYS_STATUS
+    reached: dict = field(default_factory=dict)  # seq -> t_ms of its (first) MISSION_ITEM_REACHED
+    last_ms: int = 0
+
+    def on_message(self, msg) -> None:
+        if msg.get_srcSystem() != self.sysid:
+            return
+        mtype = msg.get_type()
+        t_ms = getattr(msg, "time_boot_ms", None)
+        if t_ms is not None:
+            self.last_ms = int(t_ms)
+        if mtype == "LOCAL_POSITION_NED":
+            self.position.append((msg.time_boot_ms, msg.x, msg.y, msg.z))
+        elif mtype == "POSITION_TARGET_LOCAL_NED":
+            self.target.append((msg.time_boot_ms, msg.x, msg.y, msg.z, msg.yaw))
+        elif mtype == "ATTITUDE":
+            self.attitude.append((msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw))
+        elif mtype == "ATTITUDE_TARGET":
+            self.attitude_target.append((msg.time_boot_ms, *euler_from_quaternion(msg.q)))
+        elif mtype == "SYS_STATUS":
+            if msg.voltage_battery != 65535 and msg.current_battery >= 0:
+                self.power.append((self.last_ms, msg.voltage_battery * 1e-3 * msg.current_battery * 1e-2))
+        elif mtype == "MISSION_ITEM_REACHED":
+            self.reached.setdefault(int(msg.seq), self.last_ms)
+
+
+@dataclass
+class FlightResult:
+    """What :func:`fly` returns: the metrics and everything needed to plot or compare the flight."""
+
+    metrics: TrackingMetrics
+    controller: str
+    case: str
+    window_ms: tuple[int, int]
+    record: FlightRecord
+    items: list
+    attitude_available: bool
+    energy_available: bool
+    tlog_path: Path | None
+    messages: int
+    wall_s: float
+
+    def window(self, rows: list) -> np.ndarray:
+        a = np.asarray(rows, float)
+        if a.size == 0:
+            return a.reshape(0, 4)
+        t0, t1 = self.window_ms
+        return a[(a[:, 0] >= t0) & (a[:, 0] <= t1)]
+
+
+def build_mission(case: str, size_m: float, altitude_m: float, speed_m_s: float, home) -> list[MissionItem]:
+    """The rectangle, starting at the vehicle's home (HOME_POSITION lat/lon)."""
+    origin = Origin(home.latitude * 1e-7, home.longitude * 1e-7, home.altitude * 1e-3)
+    return rectangle_mission(case, size_m, altitude_m, speed_m_s, origin=origin, start_ned_m=(0.0, 0.0))
+
+
+def legs_window(items: Sequence[MissionItem], reached: dict) -> tuple[int, int] | None:
+    """(t_start_ms, t_end_ms) of the rectangle's legs: from reaching the first corner to reaching the last.
+
+    The first corner is where the first leg starts: the positional item just before the first NAV_WAYPOINT
+    (the rectangle's NAV_TAKEOFF, which ends at the square's start corner), or that waypoint itself.
+    """
+    wps = [i for i, it in enumerate(items) if it.command == M.MAV_CMD_NAV_WAYPOINT]
+    if not wps:
+        return None
+    first, last = wps[0], wps[-1]
+    before = first - 1
+    if before >= 0 and items[before].command in (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_WAYPOINT):
+        first = before
+    if first not in reached or last not in reached:
+        return None
+    return reached[first], reached[last]
+
+
+def compute_metrics(record: FlightRecord, window_ms: tuple[int, int]) -> tuple[TrackingMetrics, bool, bool]:
+    """Tracking metrics over ``window_ms``; also whether attitude and energy were available."""
+    t0, t1 = window_ms
+    pos = np.asarray(record.position, float)
+    ref = np.asarray(record.target, float)
+    if len(pos) == 0 or len(ref) < 2:
+        raise FlightError("no LOCAL_POSITION_NED / POSITION_TARGET_LOCAL_NED recorded: no metrics")
+    ref = ref[np.argsort(ref[:, 0], kind="stable")]
+    keep = (pos[:, 0] >= max(t0, ref[0, 0])) & (pos[:, 0] <= min(t1, ref[-1, 0]))
+    pos = pos[keep]
+    if len(pos) < 2:
+        raise FlightError(f"fewer than 2 position samples between t={t0 / 1e3:.1f} s and t={t1 / 1e3:.1f} s")
+    p_d = np.column_stack([np.interp(pos[:, 0], ref[:, 0], ref[:, k]) for k in (1, 2, 3)])
+
+    att = np.asarray(record.attitude, float)
+    att_d = np.asarray(record.attitude_target, float)
+    attitude_available = len(att) > 0 and len(att_d) > 1
+    if attitude_available:
+        att = att[(att[:, 0] >= max(t0, att_d[0, 0])) & (att[:, 0] <= min(t1, att_d[-1, 0]))]
+        attitude_available = len(att) > 1
+    if attitude_available:
+        # nearest earlier target (zero-order hold: angles must not be interpolated across ±π)
+        idx = np.clip(np.searchsorted(att_d[:, 0], att[:, 0], side="right") - 1, 0, len(att_d) - 1)
+        still = np.zeros((len(att), 3))
+        rms_att = tracking_metrics(still, still, att[:, 1:4], att_d[idx, 1:4]).rms_att_err_deg
+    else:
+        rms_att = math.nan
+
+    power = np.asarray(record.power, float)
+    power = power[(power[:, 0] >= t0) & (power[:, 0] <= t1)] if len(power) else power
+    energy_available = len(power) > 1
+    energy = float(np.trapezoid(power[:, 1], power[:, 0] * 1e-3)) if energy_available else math.nan
+
+    zeros = np.zeros_like(p_d)
+    base = tracking_metrics(pos[:, 1:4], p_d, zeros, zeros)
+    metrics = TrackingMetrics(
+        rms_pos_err_m=base.rms_pos_err_m,
+        max_pos_err_m=base.max_pos_err_m,
+        rms_att_err_deg=rms_att,
+        rms_torque_nm=math.nan,
+        energy_j=energy,
+        samples=base.samples,
+    )
+    return metrics, attitude_available, energy_available
+
+
+def format_metrics(m: TrackingMetrics) -> list[str]:
+    def val(x: float, fmt: str, unit: str) -> str:
+        return "unavailable" if not math.isfinite(x) else f"{x:{fmt}} {unit}"
+
+    return [
+        f"  rms position error : {val(m.rms_pos_err_m, '.3f', 'm')}",
+        f"  max position error : {val(m.max_pos_err_m, '.3f', 'm')}",
+        f"  rms attitude error : {val(m.rms_att_err_deg, '.3f', 'deg')}"
+        + ("" if math.isfinite(m.rms_att_err_deg) else " (the vehicle sends no ATTITUDE_TARGET)"),
+        f"  rms torque         : {val(m.rms_torque_nm, '.4f', 'N m')}"
+        + ("" if math.isfinite(m.rms_torque_nm) else " (not on MAVLink)"),
+        f"  energy             : {val(m.energy_j, '.1f', 'J')}"
+        + (" (SYS_STATUS battery V x I)" if math.isfinite(m.energy_j) else ""),
+        f"  samples            : {m.samples}",
+    ]
+
+
+def default_tlog_path(case: str, controller: str) -> Path:
+    return Path("out") / "flights" / f"fly_{case}_{controller}_{time.strftime('%Y%m%d-%H%M%S')}.tlog"
+
+
+def fly(
+    connect: str = DEFAULT_CONNECT,
+    *,
+    case: str = "case2",
+    size_m: float = 20.0,
+    altitude_m: float = 10.0,
+    speed_m_s: float | None = 0.5,
+    mission_path: str | Path | None = None,
+    controller: str | None = None,
+    tlog_path: str | Path | None = None,
+    timeout_s: float = 600.0,
+    plot_dir: str | Path | None = None,
+    target_system: int | None = None,
+    connect_timeout_s: float = 30.0,
+    out: Callable[[str], None] = print,
+) -> FlightResult:
+    """Fly one mission to landing and return its metrics; raises :class:`GcsError` (with the reason)."""
+    say = out
+    wall0 = time.monotonic()
+
+    # 0. the mission file, before anything touches the vehicle
+    file_items = None
+    if mission_path is not None:
+        try:
+            plan = read_mission_file(mission_path)
+        except FileNotFoundError as e:
+            raise FlightError(f"mission file {mission_path}: no such file") from e
+        except (OSError, MissionFileError, UnicodeDecodeError) as e:
+            raise FlightError(f"mission file {mission_path}: {e}") from e
+        if not plan.mission:
+            raise FlightError(f"mission file {mission_path}: no mission items")
+        file_items = plan.mission
+        case = Path(mission_path).stem
+    if controller is not None and controller not in CONTROLLERS:
+        raise FlightError(f"unknown controller {controller!r} (one of {', '.join(CONTROLLERS)})")
+
+    tlog = Path(tlog_path) if tlog_path is not None else default_tlog_path(case, controller or "vehicle")
+    with GcsClient(connect, target_system=target_system, tlog_path=tlog) as gcs:
+        # 1. connect
+        say(f"connecting on {connect} ...")
+        hb = gcs.connect(connect_timeout_s)
+        sysid = gcs.target_system
+        say(f"connected to system {sysid}: {enum_name('MAV_AUTOPILOT', hb.autopilot)}, "
+            f"{enum_name('MAV_TYPE', hb.type)}, mode {gcs.mode_name}, {'armed' if gcs.armed else 'disarmed'}")
+        if gcs.armed:
+            raise FlightError("the vehicle is armed: land and disarm it before starting a mission")
+        record = FlightRecord(sysid)
+        gcs.listeners.append(record.on_message)
+
+        # 2. wait until it is ready to arm
+        say("waiting for the vehicle to be ready (GPS fix, home position, pre-arm checks) ...")
+        home = _wait_ready(gcs, READY_TIMEOUT_S)
+        say(f"ready: home at {home.latitude * 1e-7:.7f}, {home.longitude * 1e-7:.7f}, "
+            f"{home.altitude * 1e-3:.1f} m AMSL")
+
+        # 3. controller, speed, telemetry rates
+        if controller is not None:
+            gcs.param_set("CTRL_TYPE", CONTROLLERS[controller], INT32)
+            say(f"controller: CTRL_TYPE = {CONTROLLERS[controller]} ({controller}), echo checked")
+        else:
+            kind = int(gcs.param_get("CTRL_TYPE"))
+            controller = CONTROLLER_NAMES.get(kind, f"CTRL_TYPE {kind}")
+            say(f"controller: {controller} (CTRL_TYPE = {kind}, as set on the vehicle)")
+        if file_items is not None and speed_m_s is not None:
+            gcs.param_set("MPC_XY_CRUISE", speed_m_s, REAL32)
+            say(f"mission speed: MPC_XY_CRUISE = {speed_m_s:g} m/s")
+        for msg_id in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+                       M.MAVLINK_MSG_ID_ATTITUDE):
+            gcs.set_message_interval(msg_id, TELEMETRY_HZ)
+        if gcs.set_message_interval(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, TELEMETRY_HZ) != M.MAV_RESULT_ACCEPTED:
+            say("note: the vehicle does not stream ATTITUDE_TARGET: attitude error will be unavailable")
+
+        # 4. upload
+        if file_items is not None:
+            items = list(file_items)
+            say(f"mission: {mission_path}, {len(items)} items")
+        else:
+            speed = 0.5 if speed_m_s is None else speed_m_s
+            items = build_mission(case, size_m, altitude_m, speed, home)
+            say(f"mission: {case}, {CASES[case]}, {size_m:g} m at {speed:g} m/s, "
+                f"takeoff to {altitude_m:g} m, {len(items)} items")
+        texts = len(gcs.statustexts)
+        result = gcs.upload_mission(items)
+        if result != M.MAV_MISSION_ACCEPTED:
+            gcs.pump(0.3)
+            why = "; ".join(gcs.statustexts_since(texts))
+            raise MissionRejected(f"mission upload rejected: {enum_name('MAV_MISSION_RESULT', result)}"
+                                  + (f" ({why})" if why else ""), result)
+        say(f"mission uploaded: {len(items)} items accepted")
+
+        # 5. arm and start
+        try:
+            gcs.arm()
+        except CommandFailed as e:
+            raise FlightError(f"arming denied: {e}") from e
+        say("armed")
+        gcs.command(M.MAV_CMD_MISSION_START, 0, len(items) - 1)
+        say("mission started (MISSION_START)")
+
+        # 6. watch it fly, until it has landed and is disarmed
+        _watch(gcs, record, items, timeout_s - (time.monotonic() - wall0), say)
+        messages = gcs.received
+
+    # 7. metrics over the rectangle's legs
+    missing = [i for i in range(len(items)) if i not in record.reached]
+    if missing:
+        say(f"warning: no MISSION_ITEM_REACHED for item(s) {', '.join(str(i + 1) for i in missing)}")
+    window = legs_window(items, record.reached)
+    if window is None:
+        if not record.position:
+            raise FlightError("no position recorded")
+        window = (int(record.position[0][0]), int(record.position[-1][0]))
+        say("metrics over the whole flight (the mission has no waypoint legs)")
+    metrics, att_ok, energy_ok = compute_metrics(record, window)
+    result = FlightResult(metrics, controller, case, window, record, items, att_ok, energy_ok, tlog, messages,
+                          time.monotonic() - wall0)
+    say(f"tracking over the legs, t = {window[0] / 1e3:.1f} .. {window[1] / 1e3:.1f} s "
+        f"({(window[1] - window[0]) / 1e3:.1f} s of vehicle time), controller {controller}:")
+    for line in format_metrics(metrics):
+        say(line)
+    say(f"tlog: {tlog} ({messages} messages)")
+    if plot_dir is not None:
+        for path in save_figures([result], Path(plot_dir), f"{case}_{controller}"):
+            say(f"figure: {path}")
+    return result
+
+
+def _wait_ready(gcs: GcsClient, timeout_s: float):
+    """HOME_POSITION seen and SYS_STATUS GPS + PREARM_CHECK healthy; returns the HOME_POSITION."""
+    deadline = time.monotonic() + timeout_s
+    gcs.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, check=False)
+    while time.monotonic() < deadline:
+        gcs.recv(0.2)
+        status, home = gcs.latest.get("SYS_STATUS"), gcs.latest.get("HOME_POSITION")
+        healthy = status is not None and status.onboard_control_sensors_health & READY_BITS == READY_BITS
+        if home is not None and healthy:
+            return home
+    status, home = gcs.latest.get("SYS_STATUS"), gcs.latest.get("HOME_POSITION")
+    missing = []
+    if home is None:
+        missing.append("no HOME_POSITION")
+    if status is None:
+        missing.append("no SYS_STATUS")
+    else:
+        if not status.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS:
+            missing.append("GPS not healthy")
+        if not status.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK:
+            missing.append("pre-arm checks failing")
+    texts = "; ".join(t for _s, t in gcs.statustexts[-3:])
+    raise FlightError(f"vehicle not ready after {timeout_s:g} s: {', '.join(missing)}"
+                      + (f" (last STATUSTEXT: {texts})" if texts else ""))
+
+
+def _watch(gcs: GcsClient, record: FlightRecord, items: list, timeout_s: float, say) -> None:
+    """Progress lines until the vehicle is on the ground and disarmed after having flown."""
+    n = len(items)
+    deadline = time.monotonic() + timeout_s
+    was_in_air = False
+    touchdown_wall = None
+    land_sent = False
+    printed: set[int] = set()
+    next_progress_ms = None
+    texts_seen = len(gcs.statustexts)
+    ends_with_landing = items[-1].command in LAND_ITEMS
+    home = gcs.latest.get("HOME_POSITION")
+    home_ned = (home.x, home.y, home.z) if home is not None else (0.0, 0.0, 0.0)
+
+    def where() -> str:
+        pos, ref = gcs.latest.get("LOCAL_POSITION_NED"), gcs.latest.get("POSITION_TARGET_LOCAL_NED")
+        if pos is None:
+            return "position unknown"
+        n_, e_, up = pos.x - home_ned[0], pos.y - home_ned[1], -(pos.z - home_ned[2])
+        text = f"N {n_:6.2f} E {e_:6.2f} up {up:6.2f} m"
+        if ref is not None:
+            err = math.dist((pos.x, pos.y, pos.z), (ref.x, ref.y, ref.z))
+            text += f", |P - P_d| {err:.3f} m"
+        return text
+
+    while True:
+        if time.monotonic() > deadline:
+            raise FlightError(f"timeout: the mission did not end within {timeout_s:.0f} s "
+                              f"(mode {gcs.mode_name}, {len(record.reached)}/{n} items reached, {where()})")
+        msg = gcs.recv(0.2)
+        for _sev, text in gcs.statustexts[texts_seen:]:
+            say(f"vehicle: {text}")
+        texts_seen = len(gcs.statustexts)
+        if msg is None or msg.get_srcSystem() != gcs.target_system:
+            continue
+        mtype = msg.get_type()
+        t_s = record.last_ms / 1e3
+        for seq in sorted(set(record.reached) - printed):  # also those that came while arming
+            printed.add(seq)
+            if seq >= n:
+                continue
+            say(f"t={record.reached[seq] / 1e3:7.1f} s  item {seq + 1}/{n} reached "
+                f"({command_name(items[seq].command)}): {where()}")
+            if seq == n - 1 and not ends_with_landing and not land_sent:
+                say("mission complete: landing here (NAV_LAND)")
+                gcs.command(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+                land_sent = True
+        if mtype == "EXTENDED_SYS_STATE":
+            if msg.landed_state in (M.MAV_LANDED_STATE_IN_AIR, M.MAV_LANDED_STATE_TAKEOFF,
+                                    M.MAV_LANDED_STATE_LANDING):
+                if not was_in_air:
+                    say(f"t={t_s:7.1f} s  airborne")
+                was_in_air = True
+            elif msg.landed_state == M.MAV_LANDED_STATE_ON_GROUND and was_in_air and touchdown_wall is None:
+                touchdown_wall = time.monotonic()
+                say(f"t={t_s:7.1f} s  landed: {where()}")
+        elif mtype == "HEARTBEAT" and gcs.is_vehicle_heartbeat(msg):
+            armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            if not armed:
+                if touchdown_wall is not None:
+                    say(f"t={t_s:7.1f} s  disarmed")
+                    return
+                reason = "; ".join(t for _s, t in gcs.statustexts[-3:]) or "no STATUSTEXT"
+                raise FlightError(f"the vehicle disarmed before completing the mission "
+                                  f"({'in the air' if was_in_air else 'before taking off'}; {reason})")
+            if touchdown_wall is not None and time.monotonic() - touchdown_wall > DISARM_WAIT_S:
+                say("still armed on the ground: disarming")
+                gcs.disarm()
+                say(f"t={t_s:7.1f} s  disarmed")
+                return
+        if record.last_ms and (next_progress_ms is None or record.last_ms >= next_progress_ms):
+            if next_progress_ms is not None:
+                current = gcs.latest.get("MISSION_CURRENT")
+                item = f"item {current.seq + 1}/{n}" if current is not None else "item ?"
+                say(f"t={t_s:7.1f} s  {gcs.mode_name:8s} {item}: {where()}")
+            next_progress_ms = record.last_ms + PROGRESS_EVERY_S * 1e3
+
+
+# --- figures ------------------------------------------------------------------------------------------------
+
+
+def save_figures(flights: Sequence[FlightResult], out_dir: Path, tag: str) -> list[Path]:
+    """3-D path against the reference and the position (and attitude) errors over the legs, per controller."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from gcs_scripts.plots import COLORS, LABELS
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+
+    def aligned(f: FlightResult):
+        pos = f.window(f.record.position)
+        ref = np.asarray(f.record.target, float)
+        p_d = np.column_stack([np.interp(pos[:, 0], ref[:, 0], ref[:, k]) for k in (1, 2, 3)])
+        t_s = (pos[:, 0] - f.window_ms[0]) * 1e-3
+        up = np.array([1.0, 1.0, -1.0])  # plots show altitude-up z, as the paper does
+        return t_s, pos[:, 1:4] * up, p_d * up
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    for k, f in enumerate(flights):
+        _t, p, p_d = aligned(f)
+        if k == 0:
+            ax.plot(p_d[:, 0], p_d[:, 1], p_d[:, 2], "k--", lw=1.2, label="reference $P_d$")
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], color=COLORS.get(f.controller), lw=1.0,
+                label=LABELS.get(f.controller, f.controller))
+    _equal_axes(ax, np.vstack([aligned(f)[2] for f in flights]))
+    ax.set_xlabel("x north [m]")
+    ax.set_ylabel("y east [m]")
+    ax.set_zlabel("z up [m]")
+    ax.set_title(f"SIL {flights[0].case}: 3D trajectory")
+    ax.legend(loc="upper left", fontsize=8)
+    paths.append(_save(fig, out_dir / f"sil_{tag}_3d.png"))
+
+    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for f in flights:
+        t, p, p_d = aligned(f)
+        for i, name in enumerate(("x", "y", "z (up)")):
+            axs[i].plot(t, p[:, i] - p_d[:, i], color=COLORS.get(f.controller), lw=0.9,
+                        label=LABELS.get(f.controller, f.controller))
+            axs[i].set_ylabel(f"e_{name} [m]")
+    axs[0].legend(fontsize=8)
+    axs[0].set_title(f"SIL {flights[0].case}: position tracking error over the legs")
+    axs[-1].set_xlabel("t since the first corner [s]")
+    paths.append(_save(fig, out_dir / f"sil_{tag}_pos_err.png"))
+
+    with_att = [f for f in flights if f.attitude_available]
+    if with_att:
+        fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        for f in with_att:
+            att = f.window(f.record.attitude)
+            att_d = np.asarray(f.record.attitude_target, float)
+            idx = np.clip(np.searchsorted(att_d[:, 0], att[:, 0], side="right") - 1, 0, len(att_d) - 1)
+            e = np.degrees((att[:, 1:4] - att_d[idx, 1:4] + np.pi) % (2 * np.pi) - np.pi)
+            t = (att[:, 0] - f.window_ms[0]) * 1e-3
+            for i, name in enumerate(("φ", "θ", "ψ")):
+                axs[i].plot(t, e[:, i], color=COLORS.get(f.controller), lw=0.9,
+                            label=LABELS.get(f.controller, f.controller))
+                axs[i].set_ylabel(f"e_{name} [deg]")
+        axs[0].legend(fontsize=8)
+        axs[0].set_title(f"SIL {flights[0].case}: attitude tracking error over the legs")
+        axs[-1].set_xlabel("t since the first corner [s]")
+        paths.append(_save(fig, out_dir / f"sil_{tag}_att_err.png"))
+    return paths
+
+
+def _equal_axes(ax, points: np.ndarray) -> None:
+    """Same scale on the three axes around ``points`` (else centimetre noise fills a metre-wide plot)."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    half = max(float(np.max(hi - lo)) / 2.0, 0.5) * 1.1
+    for centre, setter in zip((lo + hi) / 2.0, (ax.set_xlim, ax.set_ylim, ax.set_zlim), strict=True):
+        setter(centre - half, centre + half)
+
+
+def _save(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --- command line -------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="quadsil fly",
+        description="Fly the paper's rectangular mission (or a mission file) on a running vehicle and report "
+        "the tracking metrics.",
+        epilog="Start a vehicle first: `quadsil up` (instance 0 sends its API link to 14540).",
+    )
+    p.add_argument("--connect", default=DEFAULT_CONNECT,
+                   help=f"pymavlink URL (default {DEFAULT_CONNECT}: where vehicle 0 sends its API link; "
+                   "instance N: udpin:127.0.0.1:14540+N; or udpout:127.0.0.1:14580+N)")
+    p.add_argument("--sysid", type=int, default=None,
+                   help="system id to fly (default: the first vehicle heard)")
+    p.add_argument("--case", choices=sorted(CASES), default="case2",
+                   help="case2: the paper's vertical square (Eq. 56, default); case1: the horizontal one")
+    p.add_argument("--size", type=float, default=20.0, help="side of the square, m (default 20)")
+    p.add_argument("--altitude", type=float, default=10.0, help="takeoff altitude above home, m (default 10)")
+    p.add_argument("--speed", type=float, default=None,
+                   help="leg speed, m/s (default 0.5 for the rectangle; with --mission sets MPC_XY_CRUISE)")
+    p.add_argument("--mission", default=None, metavar="FILE",
+                   help="a QGC .plan or QGC WPL 110 file to fly instead of the rectangle")
+    p.add_argument("--controller", choices=list(CONTROLLERS), default=None,
+                   help="set CTRL_TYPE before the flight (default: keep the vehicle's)")
+    p.add_argument("--tlog", default=None, metavar="PATH",
+                   help="where to save every received message "
+                   "(default out/flights/fly_<case>_<controller>_<time>.tlog)")
+    p.add_argument("--timeout", type=float, default=600.0,
+                   help="wall seconds for the whole flight (default 600)")
+    p.add_argument("--plot", default=None, metavar="DIR", help="write figures (3D path, errors) into DIR")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    if args.size <= 0 or args.altitude <= 0 or (args.speed is not None and args.speed <= 0):
+        print("quadsil fly: --size, --altitude and --speed must be > 0", file=sys.stderr)
+        return 2
+    speed = args.speed if args.speed is not None or args.mission is not None else 0.5
+    try:
+        fly(args.connect, case=args.case, size_m=args.size, altitude_m=args.altitude, speed_m_s=speed,
+            mission_path=args.mission, controller=args.controller, tlog_path=args.tlog,
+            timeout_s=args.timeout, plot_dir=args.plot, target_system=args.sysid,
+            out=lambda s: print(s, flush=True))
+    except GcsError as e:
+        print(f"quadsil fly: FAILED: {e}", file=sys.stderr, flush=True)
+        return 1
+    except KeyboardInterrupt:
+        print("quadsil fly: interrupted (the vehicle keeps flying its mission)", file=sys.stderr, flush=True)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,467 @@
+"""A small ground-station client on pymavlink: what every quadsil script needs, nothing more.
+
+    with GcsClient("udpin:127.0.0.1:14540", tlog_path="flight.tlog") as gcs:
+        gcs.connect()                                   # the first compid-1 vehicle HEARTBEAT
+        gcs.param_set("CTRL_TYPE", 0, INT32)            # echo checked
+        result = gcs.upload_mission(items)              # MAV_MISSION_RESULT of the final MISSION_ACK
+        gcs.arm()                                       # raises CommandFailed with the STATUSTEXT reason
+        gcs.command(mavlink.MAV_CMD_MISSION_START, 0, 0)
+
+Protocol choices (docs/contracts.md, shared/reference/mavlink-checklist.md):
+
+- MAVLink 2 from the first packet (:mod:`quadsil_common.mav`), source 255/190 like a MAVSDK-style GCS, a GCS
+  HEARTBEAT once a second so the vehicle counts us as its ground station.
+- The target is the first HEARTBEAT from component 1 (``MAV_COMP_ID_AUTOPILOT1``) of a vehicle type (or of
+  ``target_system`` when given); GCS, gimbal and onboard heartbeats are ignored, as pymavlink does.
+- Commands (§3): COMMAND_LONG to the target, wait for the COMMAND_ACK of that command addressed to us;
+  re-send after ``timeout_s`` up to ``retries`` times (the vehicle ACKs every copy, handlers are idempotent).
+- Modes (§1.4): PX4 style, ``DO_SET_MODE(param1 = CUSTOM_MODE_ENABLED, param2 = main, param3 = sub)``, then
+  the next HEARTBEAT must show ``custom_mode = (sub << 24) | (main << 16)``.
+- Parameters (§4): PARAM_SET with INT32 byte-wise or REAL32, then the broadcast PARAM_VALUE echo must carry
+  the same name, type and value; a PARAM_ERROR or a different echoed value is an error with the vehicle's
+  STATUSTEXT reason.
+- Mission upload (§2.1): MISSION_COUNT (re-sent while item 0 is not requested yet), then answer every
+  MISSION_REQUEST_INT **and** deprecated MISSION_REQUEST with MISSION_ITEM_INT, until the MISSION_ACK; the
+  ACK's ``type`` (a ``MAV_MISSION_RESULT``) is the answer.
+- Every message received is appended to the ``.tlog`` (pymavlink's format: 8-byte big-endian µs wall time +
+  the raw packet; ``mavutil.mavlink_connection(path)`` reads it back).
+- The vehicle is *lost* when no HEARTBEAT from the target arrived for ``lost_after_s`` (wall clock):
+  :class:`VehicleLost` is raised from :meth:`recv`, so every wait in a script ends with a reason.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+
+from quadsil_common.mav import mavlink, mavutil
+
+M = mavlink
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = M.MAV_COMP_ID_MISSIONPLANNER  # 190, as MAVSDK's GCS
+INT32 = M.MAV_PARAM_TYPE_INT32
+REAL32 = M.MAV_PARAM_TYPE_REAL32
+NOT_VEHICLES = frozenset(
+    {M.MAV_TYPE_GCS, M.MAV_TYPE_GIMBAL, M.MAV_TYPE_ADSB, M.MAV_TYPE_ONBOARD_CONTROLLER}
+)
+
+# PX4 custom modes (px4_custom_mode.h; checklist §1.2): (main, sub)
+PX4_MODES = {
+    "MISSION": (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_MISSION),
+    "LOITER": (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LOITER),
+    "RTL": (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_RTL),
+    "LAND": (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LAND),
+    "TAKEOFF": (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_TAKEOFF),
+}
+
+
+def px4_custom_mode(main: int, sub: int) -> int:
+    """The 32-bit HEARTBEAT.custom_mode of a PX4 (main, sub) mode."""
+    return (int(sub) << 24) | (int(main) << 16)
+
+
+def enum_name(enum: str, value: int) -> str:
+    """``MAV_RESULT_DENIED`` for ``enum_name("MAV_RESULT", 2)``; the number when unknown."""
+    entry = M.enums.get(enum, {}).get(int(value))
+    return entry.name if entry is not None else f"{enum} {value}"
+
+
+def encode_param(value: float, param_type: int) -> float:
+    """PARAM_SET.param_value: INT32 byte-wise in the float (PX4), REAL32 as is."""
+    if param_type == INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param(raw: float, param_type: int) -> float:
+    if param_type == INT32:
+        return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+    return float(raw)
+
+
+class GcsError(RuntimeError):
+    """Something a script must stop for; the message is the reason, in words."""
+
+
+class VehicleLost(GcsError):
+    pass
+
+
+class GcsTimeout(GcsError):
+    pass
+
+
+class CommandFailed(GcsError):
+    def __init__(self, message: str, result: int | None = None):
+        super().__init__(message)
+        self.result = result
+
+
+class ParamError(GcsError):
+    pass
+
+
+class MissionRejected(GcsError):
+    def __init__(self, message: str, result: int):
+        super().__init__(message)
+        self.result = result
+
+
+class GcsClient:
+    """One MAVLink connection to one vehicle; all reception goes through :meth:`recv`.
+
+    ``listeners`` are called with every message received (after the client's own bookkeeping): scripts use
+    them to record time series without owning the receive loop.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        target_system: int | None = None,
+        tlog_path: str | Path | None = None,
+        source_system: int = GCS_SYSTEM_ID,
+        source_component: int = GCS_COMPONENT_ID,
+        lost_after_s: float = 5.0,
+    ):
+        self.url = url
+        try:
+            self.conn = mavutil.mavlink_connection(
+                url, source_system=source_system, source_component=source_component
+            )
+        except OSError as e:  # e.g. the udpin port is taken by another ground station
+            raise GcsError(f"cannot open {url}: {e.strerror or e}") from e
+        self.conn.mav.robust_parsing = True
+        self.source_system = source_system
+        self.source_component = source_component
+        self.target_system = target_system or 0
+        self.target_component = M.MAV_COMP_ID_AUTOPILOT1
+        self.lost_after_s = lost_after_s
+        self.tlog_path = Path(tlog_path) if tlog_path is not None else None
+        self._tlog = None
+        if self.tlog_path is not None:
+            self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
+            self._tlog = open(self.tlog_path, "wb")  # noqa: SIM115 - closed in close()
+        self.listeners: list[Callable] = []
+        self.heartbeat = None  # last HEARTBEAT of the target
+        self.last_heartbeat_wall = None
+        self.last_boot_ms: int | None = None  # latest time_boot_ms seen from the target (vehicle time)
+        self.landed_state = M.MAV_LANDED_STATE_UNDEFINED
+        self.statustexts: list[tuple[int, str]] = []
+        self.latest: dict[str, object] = {}  # last message of each type from the target
+        self.received = 0
+        self._last_gcs_heartbeat = 0.0
+
+    # --- life cycle -------------------------------------------------------------------------------------
+
+    def __enter__(self) -> GcsClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+        self.conn.close()
+
+    # --- reception --------------------------------------------------------------------------------------
+
+    @property
+    def connected(self) -> bool:
+        return self.heartbeat is not None
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.heartbeat is not None and self.heartbeat.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def custom_mode(self) -> int | None:
+        return None if self.heartbeat is None else int(self.heartbeat.custom_mode)
+
+    @property
+    def mode_name(self) -> str:
+        if self.heartbeat is None:
+            return "?"
+        return mavutil.interpret_px4_mode(self.heartbeat.base_mode, self.heartbeat.custom_mode)
+
+    def is_vehicle_heartbeat(self, msg) -> bool:
+        if msg.get_srcComponent() != M.MAV_COMP_ID_AUTOPILOT1:
+            return False
+        if msg.type in NOT_VEHICLES or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
+            return False
+        return self.target_system in (0, msg.get_srcSystem())
+
+    def _send_gcs_heartbeat(self, now: float) -> None:
+        if now - self._last_gcs_heartbeat >= 1.0:
+            self._last_gcs_heartbeat = now
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
+
+    def recv(self, timeout_s: float = 0.1):
+        """The next message (any sender) within ``timeout_s``, or None. Raises :class:`VehicleLost`."""
+        now = time.monotonic()
+        self._send_gcs_heartbeat(now)
+        if self.connected and now - self.last_heartbeat_wall > self.lost_after_s:
+            raise VehicleLost(
+                f"vehicle lost: no HEARTBEAT from system {self.target_system} for {self.lost_after_s:g} s"
+            )
+        msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
+        if msg is None or msg.get_type() == "BAD_DATA":
+            return None
+        self.received += 1
+        if self._tlog is not None:
+            usec = int(time.time() * 1.0e6) & ~3
+            self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
+        self._track(msg)
+        for listener in self.listeners:
+            listener(msg)
+        return msg
+
+    def _track(self, msg) -> None:
+        mtype = msg.get_type()
+        if mtype == "HEARTBEAT" and self.is_vehicle_heartbeat(msg):
+            if self.target_system == 0:
+                self.target_system = msg.get_srcSystem()
+            self.heartbeat = msg
+            self.last_heartbeat_wall = time.monotonic()
+        if self.target_system == 0 or msg.get_srcSystem() != self.target_system:
+            return
+        self.latest[mtype] = msg
+        boot_ms = getattr(msg, "time_boot_ms", None)
+        if boot_ms is not None:
+            self.last_boot_ms = int(boot_ms)
+        if mtype == "EXTENDED_SYS_STATE":
+            self.landed_state = int(msg.landed_state)
+        elif mtype == "STATUSTEXT":
+            self.statustexts.append((int(msg.severity), msg.text))
+
+    def wait_for(self, predicate: Callable[[object], bool], timeout_s: float, what: str,
+                 types: Iterable[str] | None = None):
+        """The first message (from the target) with ``predicate(msg)`` true; GcsTimeout naming ``what``."""
+        wanted = set(types) if types is not None else None
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise GcsTimeout(f"timeout after {timeout_s:g} s waiting for {what}")
+            msg = self.recv(min(remaining, 0.2))
+            if msg is None or msg.get_srcSystem() != self.target_system:
+                continue
+            if wanted is not None and msg.get_type() not in wanted:
+                continue
+            if predicate(msg):
+                return msg
+
+    def connect(self, timeout_s: float = 30.0):
+        """Wait for the first compid-1 vehicle HEARTBEAT (of ``target_system`` if set); returns it."""
+        deadline = time.monotonic() + timeout_s
+        while self.heartbeat is None:
+            if time.monotonic() > deadline:
+                who = f"system {self.target_system}" if self.target_system else "any vehicle"
+                raise GcsTimeout(f"no HEARTBEAT from {who} (component 1) on {self.url} "
+                                 f"within {timeout_s:g} s")
+            self.recv(0.2)
+        return self.heartbeat
+
+    def statustexts_since(self, index: int) -> list[str]:
+        return [text for _sev, text in self.statustexts[index:]]
+
+    # --- sending ----------------------------------------------------------------------------------------
+
+    def send(self, msg) -> None:
+        self.conn.mav.send(msg)
+
+    def command(self, command: int, *params: float, timeout_s: float = 1.0, retries: int = 3,
+                check: bool = True) -> int:
+        """COMMAND_LONG ``command`` (param1..7, missing ones 0) and its COMMAND_ACK's MAV_RESULT.
+
+        With ``check`` a result other than ACCEPTED raises :class:`CommandFailed` whose message carries the
+        STATUSTEXT the vehicle sent with the refusal. No ACK after ``retries`` re-sends ⇒ :class:`GcsTimeout`.
+        """
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        name = enum_name("MAV_CMD", command).replace("MAV_CMD_", "")
+        texts_before = len(self.statustexts)
+        for confirmation in range(retries + 1):
+            self.conn.mav.command_long_send(
+                self.target_system, self.target_component, command, confirmation, *p[:7]
+            )
+            try:
+                ack = self.wait_for(
+                    lambda m: m.command == command and m.target_system in (0, self.source_system)
+                    and m.target_component in (0, self.source_component),
+                    timeout_s, f"COMMAND_ACK of {name}", types=("COMMAND_ACK",),
+                )
+            except GcsTimeout:
+                continue
+            result = int(ack.result)
+            if result == M.MAV_RESULT_IN_PROGRESS:
+                ack = self.wait_for(lambda m: m.command == command and m.result != M.MAV_RESULT_IN_PROGRESS,
+                                    10 * timeout_s, f"final COMMAND_ACK of {name}", types=("COMMAND_ACK",))
+                result = int(ack.result)
+            if check and result != M.MAV_RESULT_ACCEPTED:
+                self.pump(0.3)  # the STATUSTEXT with the reason follows the ACK
+                reasons = "; ".join(self.statustexts_since(texts_before)) or "no reason given"
+                raise CommandFailed(f"{name} refused: {enum_name('MAV_RESULT', result)} ({reasons})", result)
+            return result
+        raise GcsTimeout(f"no COMMAND_ACK for {name} after {retries + 1} attempts of {timeout_s:g} s")
+
+    def pump(self, duration_s: float) -> None:
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            self.recv(max(0.0, min(0.05, end - time.monotonic())))
+
+    def set_mode(self, name: str, timeout_s: float = 5.0) -> None:
+        """PX4 mode ``name`` (key of :data:`PX4_MODES`) by DO_SET_MODE; returns once a HEARTBEAT shows it."""
+        main, sub = PX4_MODES[name]
+        self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+        want = px4_custom_mode(main, sub)
+        self.wait_for(lambda m: self.is_vehicle_heartbeat(m) and m.custom_mode == want, timeout_s,
+                      f"a HEARTBEAT in mode {name}", types=("HEARTBEAT",))
+
+    def arm(self, timeout_s: float = 5.0) -> None:
+        """COMPONENT_ARM_DISARM(1); returns once a HEARTBEAT shows the armed bit."""
+        self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self.wait_for(lambda m: self.is_vehicle_heartbeat(m) and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+                      timeout_s, "a HEARTBEAT with the armed bit", types=("HEARTBEAT",))
+
+    def disarm(self, timeout_s: float = 5.0) -> None:
+        self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+        self.wait_for(
+            lambda m: self.is_vehicle_heartbeat(m) and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+            timeout_s, "a HEARTBEAT without the armed bit", types=("HEARTBEAT",))
+
+    def set_message_interval(self, msg_id: int, rate_hz: float) -> int:
+        """SET_MESSAGE_INTERVAL on this link; the MAV_RESULT (not checked: a refusal is not fatal)."""
+        interval_us = -1 if rate_hz <= 0 else 1e6 / rate_hz
+        return self.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, check=False)
+
+    # --- parameters -------------------------------------------------------------------------------------
+
+    def _param_answer(self, name: str, timeout_s: float):
+        return self.wait_for(
+            lambda m: (m.get_type() == "PARAM_VALUE" and m.param_id == name)
+            or (m.get_type() == "PARAM_ERROR" and m.param_id == name
+                and m.target_system in (0, self.source_system)),
+            timeout_s, f"PARAM_VALUE {name}", types=("PARAM_VALUE", "PARAM_ERROR"))
+
+    def param_get(self, name: str, timeout_s: float = 1.0, retries: int = 3) -> float:
+        for _ in range(retries + 1):
+            self.conn.mav.param_request_read_send(
+                self.target_system, self.target_component, name.encode("ascii"), -1
+            )
+            try:
+                msg = self._param_answer(name, timeout_s)
+            except GcsTimeout:
+                continue
+            if msg.get_type() == "PARAM_ERROR":
+                raise ParamError(f"parameter {name}: {enum_name('MAV_PARAM_ERROR', msg.error)}")
+            return decode_param(msg.param_value, msg.param_type)
+        raise GcsTimeout(f"no PARAM_VALUE for {name} after {retries + 1} requests")
+
+    def param_set(self, name: str, value: float, param_type: int, timeout_s: float = 1.0,
+                  retries: int = 3) -> float:
+        """PARAM_SET and check the echo: same type and value, else :class:`ParamError` with the reason."""
+        texts_before = len(self.statustexts)
+        for _ in range(retries + 1):
+            self.conn.mav.param_set_send(
+                self.target_system, self.target_component, name.encode("ascii"),
+                encode_param(value, param_type), param_type,
+            )
+            try:
+                msg = self._param_answer(name, timeout_s)
+            except GcsTimeout:
+                continue
+            if msg.get_type() == "PARAM_ERROR":
+                self.pump(0.2)
+                reason = ("; ".join(self.statustexts_since(texts_before))
+                          or enum_name("MAV_PARAM_ERROR", msg.error))
+                raise ParamError(f"PARAM_SET {name} = {value:g} refused: {reason}")
+            if msg.param_type != param_type:
+                raise ParamError(f"PARAM_SET {name}: echo has type "
+                                 f"{enum_name('MAV_PARAM_TYPE', msg.param_type)}, "
+                                 f"sent {enum_name('MAV_PARAM_TYPE', param_type)}")
+            echoed = decode_param(msg.param_value, msg.param_type)
+            if not math.isclose(echoed, float(value), rel_tol=1e-6, abs_tol=1e-6):
+                self.pump(0.2)
+                reason = "; ".join(self.statustexts_since(texts_before)) or "no reason given"
+                raise ParamError(f"PARAM_SET {name} = {value:g}: vehicle kept {echoed:g} ({reason})")
+            return echoed
+        raise GcsTimeout(f"no PARAM_VALUE echo for {name} after {retries + 1} PARAM_SET")
+
+    # --- missions ---------------------------------------------------------------------------------------
+
+    def upload_mission(self, items: Sequence, mission_type: int = M.MAV_MISSION_TYPE_MISSION,
+                       timeout_s: float = 5.0, count_retries: int = 5,
+                       progress: Callable[[int, int], None] | None = None) -> int:
+        """Upload ``items`` (objects with ``to_message(target_system, target_component)``, i.e.
+        :class:`autopilot.mission.plan.MissionItem`); returns the MAV_MISSION_RESULT of the final MISSION_ACK.
+
+        The vehicle drives the transfer: every MISSION_REQUEST_INT / MISSION_REQUEST of this ``mission_type``
+        addressed to us is answered with that seq's MISSION_ITEM_INT. MISSION_COUNT is re-sent every second
+        until item 0 is requested; afterwards ``timeout_s`` of silence ends the upload with GcsTimeout.
+        """
+        items = list(items)
+        count = len(items)
+        types = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
+
+        def send_count() -> None:
+            self.conn.mav.mission_count_send(self.target_system, self.target_component, count, mission_type)
+
+        def for_us(m) -> bool:
+            return (m.target_system in (0, self.source_system)
+                    and m.target_component in (0, self.source_component)
+                    and getattr(m, "mission_type", M.MAV_MISSION_TYPE_MISSION) == mission_type)
+
+        send_count()
+        requested_any = False
+        counts_sent = 1
+        last_activity = time.monotonic()
+        sent: set[int] = set()
+        while True:
+            quiet = time.monotonic() - last_activity
+            if not requested_any and quiet > 1.0:
+                if counts_sent > count_retries:
+                    raise GcsTimeout(f"the vehicle did not answer MISSION_COUNT({count}) "
+                                     f"({counts_sent} sent, 1 s apart)")
+                send_count()
+                counts_sent += 1
+                last_activity = time.monotonic()
+            elif requested_any and quiet > timeout_s:
+                raise GcsTimeout(f"mission upload stalled: no request or ACK for {timeout_s:g} s "
+                                 f"after sending {len(sent)}/{count} items")
+            msg = self.recv(0.1)
+            if msg is None or msg.get_srcSystem() != self.target_system or msg.get_type() not in types:
+                continue
+            if not for_us(msg):
+                continue
+            last_activity = time.monotonic()
+            if msg.get_type() == "MISSION_ACK":
+                return int(msg.type)
+            seq = int(msg.seq)
+            if not 0 <= seq < count:
+                continue  # the vehicle asked for an item that does not exist: wait for its ACK
+            requested_any = True
+            self.send(items[seq].to_message(self.target_system, self.target_component))
+            if seq not in sent:
+                sent.add(seq)
+                if progress is not None:
+                    progress(len(sent), count)
+
+
+def load_tlog(path: str | Path, types: Sequence[str] | None = None) -> list:
+    """Every message of a .tlog (optionally only ``types``), read back with pymavlink."""
+    log = mavutil.mavlink_connection(str(path))
+    out = []
+    try:
+        while True:
+            msg = log.recv_match(type=list(types) if types else None)
+            if msg is None:
+                return out
+            if msg.get_type() != "BAD_DATA":
+                out.append(msg)
+    finally:
+        log.close()

@@ -1,0 +1,280 @@
+"""Commander: modes, arming, land detector, auto-disarm, failsafes, battery — pure, with explicit times."""
+
+import math
+
+import pytest
+
+from autopilot import params as P
+from autopilot.commander import BatteryModel, Commander, Failsafe, Mode, Snapshot, px4_custom_mode
+from autopilot.control.nominal import NominalModel
+from quadsil_common.mav import mavlink
+
+M = mavlink
+
+
+@pytest.fixture
+def prm():
+    return P.ParamStore(P.default_table()).values
+
+
+def ground(z=0.0, vz=0.0):
+    return Snapshot((0.0, 0.0, z), (0.0, 0.0, vz), 0.0, True)
+
+
+def ready(prm) -> Commander:
+    """A commander that has seen the simulator and a valid state on the ground (home set)."""
+    c = Commander(prm)
+    c.set_sim_link(True)
+    c.update(0.0, 0.004, ground(), [0.0] * 4)
+    c.drain_outbox()
+    return c
+
+
+# --- modes --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "mode, custom",
+    [
+        (Mode.HOLD, 50593792),
+        (Mode.TAKEOFF, 33816576),
+        (Mode.MISSION, 67371008),
+        (Mode.RTL, 84148224),
+        (Mode.LAND, 100925440),
+        (Mode.OFFBOARD, 393216),
+    ],
+)
+def test_px4_custom_mode_encoding(mode, custom):
+    assert mode.custom_mode == custom  # checklist §1.2 table
+    assert Mode.from_custom(custom) is mode
+    assert Mode.from_main_sub(*mode.value) is mode
+
+
+def test_unsupported_modes_decode_to_none():
+    assert Mode.from_custom(px4_custom_mode(3)) is None  # POSCTL
+    assert Mode.from_main_sub(4, 1) is None  # AUTO.READY
+    assert Mode.from_main_sub(6, 1) is None
+
+
+def test_heartbeat_fields_follow_arming_and_mode(prm):
+    c = ready(prm)
+    assert c.mode is Mode.HOLD
+    assert c.base_mode() == (
+        M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | M.MAV_MODE_FLAG_AUTO_ENABLED
+        | M.MAV_MODE_FLAG_GUIDED_ENABLED
+        | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+    )
+    assert c.system_status() == M.MAV_STATE_STANDBY
+    assert c.arm(1.0).ok
+    assert c.base_mode() & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert c.system_status() == M.MAV_STATE_ACTIVE
+
+
+def test_mode_entry_conditions(prm):
+    c = ready(prm)
+    d = c.request_mode(Mode.MISSION)
+    assert not d.ok and d.result == M.MAV_RESULT_DENIED and "mission" in d.reason
+    assert c.drain_outbox()[0][1].startswith("Mode change denied")
+    c.mission_available = True
+    assert c.request_mode(Mode.MISSION).ok and c.mode is Mode.MISSION
+    assert not c.request_mode(Mode.OFFBOARD).ok
+    c.offboard_fresh = True
+    assert c.request_mode(Mode.OFFBOARD).ok
+    assert c.request_mode(Mode.OFFBOARD).ok, "idempotent"
+
+
+# --- arming -------------------------------------------------------------------------------------------------
+
+
+def test_arming_denied_with_reasons(prm):
+    c = Commander(prm)
+    d = c.arm(0.0)
+    assert not d.ok and d.result == M.MAV_RESULT_DENIED
+    assert c.drain_outbox() == [(M.MAV_SEVERITY_CRITICAL, "Arming denied: no simulator link")]
+    c.set_sim_link(True)
+    c.drain_outbox()
+    assert "no valid state estimate" in c.prearm_failures()
+    c.update(0.0, 0.004, ground(), [0.0] * 4)
+    assert c.home is not None and c.prearm_failures() == []
+    c.set_sim_link(False)
+    assert any("simulator" in r for r in c.prearm_failures())
+    assert c.system_status() == M.MAV_STATE_CRITICAL
+
+
+def test_arm_is_idempotent_and_force_skips_checks(prm):
+    c = ready(prm)
+    assert c.arm(1.0).ok and c.arm(1.1).ok
+    assert [t for _, t in c.drain_outbox()] == ["Armed"], "a retransmitted ARM arms once"
+    c2 = Commander(prm)
+    assert not c2.arm(0.0).ok
+    assert c2.arm(0.0, force=True).ok and c2.armed
+
+
+def test_disarm_in_air_needs_force(prm):
+    c = ready(prm)
+    c.arm(0.0)
+    c.takeoff_started()
+    c.update(1.0, 0.004, ground(z=-3.0), [0.5] * 4)
+    assert c.in_air
+    d = c.disarm(1.0)
+    assert not d.ok and c.armed
+    assert c.disarm(1.0, force=True).ok and not c.armed
+
+
+def test_home_is_set_at_arming(prm):
+    c = ready(prm)
+    c.update(0.5, 0.004, Snapshot((2.0, 1.0, 0.0), (0, 0, 0), 0.3, True), [0] * 4)
+    c.arm(1.0)
+    assert c.home.p_ned_m == (2.0, 1.0, 0.0) and c.home.yaw_rad == 0.3
+    c2 = ready(prm)
+    c2.set_home((5.0, 5.0, 0.0), manual=True)
+    c2.arm(1.0)
+    assert c2.home.p_ned_m == (5.0, 5.0, 0.0), "DO_SET_HOME is kept at arming"
+
+
+# --- land detector and auto-disarm --------------------------------------------------------------------------
+
+
+def test_touchdown_needs_landing_phase_low_slow_for_trigger_time(prm):
+    c = ready(prm)
+    c.arm(0.0)
+    c.takeoff_started()
+    c.nav_takeoff = False
+    c.update(1.0, 0.004, ground(z=-5.0), [0.5] * 4)
+    assert not c.land.landed and c.landed_state() == M.MAV_LANDED_STATE_IN_AIR
+    c.update(2.0, 0.004, ground(z=-0.1), [0.5] * 4)  # low and slow, but not landing: no touchdown
+    c.update(3.0, 0.004, ground(z=-0.1), [0.5] * 4)
+    assert not c.land.landed
+    c.nav_landing = True
+    assert c.landed_state() == M.MAV_LANDED_STATE_LANDING
+    c.update(4.0, 0.004, ground(z=-0.1, vz=0.5), [0.5] * 4)  # still descending fast
+    c.update(4.1, 0.004, ground(z=-0.1), [0.5] * 4)
+    c.update(4.1 + prm["LNDMC_TRIG_TIME"] - 0.01, 0.004, ground(z=-0.05), [0.5] * 4)
+    assert not c.land.landed
+    c.update(4.1 + prm["LNDMC_TRIG_TIME"], 0.004, ground(z=0.0), [0.1] * 4)
+    assert c.land.landed and c.landed_state() == M.MAV_LANDED_STATE_ON_GROUND
+    assert "Landing detected" in [t for _, t in c.drain_outbox()]
+    t_land = 4.1 + prm["LNDMC_TRIG_TIME"]
+    c.update(t_land + prm["COM_DISARM_LAND"] - 0.01, 0.004, ground(), [0.1] * 4)
+    assert c.armed
+    c.update(t_land + prm["COM_DISARM_LAND"], 0.004, ground(), [0.1] * 4)
+    assert not c.armed and "Disarmed (landed)" in [t for _, t in c.drain_outbox()]
+
+
+def test_preflight_auto_disarm_without_takeoff(prm):
+    c = ready(prm)
+    c.arm(10.0)
+    c.update(10.0 + prm["COM_DISARM_PRFLT"] - 0.1, 0.004, ground(), [0.1] * 4)
+    assert c.armed
+    c.update(10.0 + prm["COM_DISARM_PRFLT"], 0.004, ground(), [0.1] * 4)
+    assert not c.armed
+
+
+def test_takeoff_landed_states(prm):
+    c = ready(prm)
+    assert c.landed_state() == M.MAV_LANDED_STATE_ON_GROUND
+    c.arm(0.0)
+    c.takeoff_started()
+    assert c.landed_state() == M.MAV_LANDED_STATE_TAKEOFF
+    c.nav_takeoff = False
+    assert c.landed_state() == M.MAV_LANDED_STATE_IN_AIR
+
+
+# --- failsafes ----------------------------------------------------------------------------------------------
+
+
+def _flying(prm) -> Commander:
+    c = ready(prm)
+    c.arm(0.0)
+    c.takeoff_started()
+    c.nav_takeoff = False
+    c.update(1.0, 0.004, ground(z=-5.0), [0.5] * 4)
+    c.drain_outbox()
+    return c
+
+
+def test_gcs_link_loss_disabled_by_default(prm):
+    c = _flying(prm)
+    c.on_gcs_heartbeat(100.0)
+    c.check_datalink(100.0 + 60.0, 2.0)
+    assert not c.failsafes and c.mode is Mode.HOLD
+
+
+@pytest.mark.parametrize(
+    "act, mode", [(P.DLL_ACT_HOLD, Mode.HOLD), (P.DLL_ACT_RETURN, Mode.RTL), (P.DLL_ACT_LAND, Mode.LAND)]
+)
+def test_gcs_link_loss_action(act, mode):
+    store = P.ParamStore(P.default_table())
+    store.set("NAV_DLL_ACT", act, P.INT32)
+    c = _flying(store.values)
+    c.mission_available = True
+    c.request_mode(Mode.MISSION)
+    c.on_gcs_heartbeat(100.0)
+    c.check_datalink(100.0 + store["COM_DL_LOSS_T"] - 0.1, 2.0)
+    assert not c.failsafes
+    c.check_datalink(100.0 + store["COM_DL_LOSS_T"] + 0.1, 2.0)
+    assert Failsafe.GCS_LOST in c.failsafes and c.mode is mode
+    assert c.system_status() == M.MAV_STATE_CRITICAL
+    assert "Failsafe: GCS link lost" in [t for _, t in c.drain_outbox()]
+    c.on_gcs_heartbeat(120.0)
+    assert not c.failsafes
+
+
+def test_never_seen_gcs_is_not_lost():
+    store = P.ParamStore(P.default_table())
+    store.set("NAV_DLL_ACT", P.DLL_ACT_LAND, P.INT32)
+    c = _flying(store.values)
+    c.check_datalink(1e6, 2.0)
+    assert not c.failsafes
+
+
+def test_simulator_lost_and_regained(prm):
+    c = ready(prm)
+    c.set_sim_link(False)
+    assert Failsafe.SIM_LOST in c.failsafes
+    assert (M.MAV_SEVERITY_CRITICAL, "Failsafe: simulator lost") in c.drain_outbox()
+    assert not c.arm(1.0).ok
+    c.set_sim_link(True)
+    assert not c.failsafes and c.arm(1.0).ok
+
+
+# --- battery ------------------------------------------------------------------------------------------------
+
+
+def test_battery_current_is_the_nominal_motor_current(prm):
+    b = BatteryModel()
+    n = NominalModel()
+    assert b.motor_current_a(0.0) == 0.0
+    hover_cmd = n.hover_voltage_v / n.v_max_v
+    i_hover = b.motor_current_a(hover_cmd)
+    # at the hover speed Eq. (12) at rest: K_M i = d ω² (rotor drag torque)
+    assert i_hover == pytest.approx(n.d_nm_s2 * n.hover_omega_rad_s**2 / n.k_m_v_s, rel=1e-6)
+    s = b.step(3600.0, [hover_cmd] * 4, prm)  # one hour at hover
+    assert s.consumed_mah == pytest.approx((4 * i_hover + prm["BAT_I_IDLE"]) * 1000.0)
+    assert s.remaining == 0.0 and s.voltage_v < prm["BAT1_N_CELLS"] * prm["BAT1_V_EMPTY"]
+
+
+def test_full_battery_voltage(prm):
+    b = BatteryModel()
+    s = b.step(0.004, [0.0] * 4, prm)
+    assert s.remaining == pytest.approx(1.0, abs=1e-6)
+    v_ocv = prm["BAT1_N_CELLS"] * prm["BAT1_V_CHARGED"]
+    assert s.voltage_v == pytest.approx(
+        v_ocv - prm["BAT1_N_CELLS"] * prm["BAT1_R_INTERNAL"] * prm["BAT_I_IDLE"], abs=1e-3
+    )
+
+
+def test_low_battery_warns_and_critical_lands():
+    store = P.ParamStore(P.default_table())
+    store.set("COM_LOW_BAT_ACT", P.LOW_BAT_LAND, P.INT32)
+    c = _flying(store.values)
+    cap = store["BAT1_CAPACITY"]
+    c.battery.state.consumed_mah = cap * (1 - store["BAT_LOW_THR"]) + 1
+    c.update(2.0, 0.004, ground(z=-5.0), [0.5] * 4)
+    texts = [t for _, t in c.drain_outbox()]
+    assert any(t.startswith("Low battery") for t in texts) and c.mode is Mode.HOLD
+    c.battery.state.consumed_mah = cap * (1 - store["BAT_CRIT_THR"]) + 1
+    c.update(3.0, 0.004, ground(z=-5.0), [0.5] * 4)
+    assert c.mode is Mode.LAND and c.system_status() == M.MAV_STATE_CRITICAL
+    assert not math.isnan(c.battery.state.voltage_v)

@@ -1,0 +1,303 @@
+"""Flight glue (autopilot.flight): modes → reference → controller → motors, pure, with explicit times.
+
+A stand-in controller records what it is asked and a kinematic "plant" puts the vehicle exactly where the
+reference was one step earlier (perfect tracking): the tests check the glue, not the control law.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot import params as P
+from autopilot.commander import Mode
+from autopilot.control.types import Command, Reference, measurement
+from autopilot.flight import Flight
+from autopilot.mission.plan import MissionItem, Plans
+from quadsil_common.geo import Origin, ned_to_geodetic
+from quadsil_common.mav import mavlink
+
+M = mavlink
+DT = 0.004
+
+
+class StandIn:
+    """A controller with the Controller interface: constant command, records resets and references."""
+
+    def __init__(self, kind, gains, dt_s):
+        self.kind, self.gains, self.dt_s = kind, dict(gains), dt_s
+        self.resets = []
+        self.refs = []
+        self.param_updates = []
+
+    def reset(self, meas=None, ref=None, rotor_rad_s=None):
+        self.resets.append((meas, ref, rotor_rad_s))
+
+    def step(self, meas, ref: Reference) -> Command:
+        self.refs.append(np.array(ref.p_ned_m))
+        return Command(np.full(4, 0.45), 8.3, np.zeros(3), np.zeros(3))
+
+    def set_params(self, params):
+        self.param_updates.append(dict(params))
+
+    def internals(self):
+        return {}
+
+
+class Sim:
+    """Flight + a perfectly tracking kinematic vehicle on flat ground at z = 0."""
+
+    def __init__(self, **params):
+        self.store = P.ParamStore(P.default_table())
+        for k, v in params.items():
+            self.store.set(k, v, force=True)
+        self.plans = Plans()
+        self.f = Flight(self.store, DT, Origin(), self.plans, controller_factory=StandIn)
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.t = 0.0
+        self.f.commander.set_sim_link(True)
+        self.states: list[int] = []
+
+    @property
+    def c(self):
+        return self.f.commander
+
+    def step(self, n=1):
+        for _ in range(n):
+            meas = measurement(self.p, self.v, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+            cmd = self.f.step(self.t, meas, wall_s=self.t)
+            if self.f.active:
+                new = np.array(self.f.ref.p_ned_m)
+                new[2] = min(new[2], 0.0)  # the ground
+                self.v = (new - self.p) / DT
+                self.p = new
+            else:
+                self.v = np.zeros(3)
+            ls = self.c.landed_state()
+            if not self.states or self.states[-1] != ls:
+                self.states.append(ls)
+            self.t = round(self.t + DT, 9)
+        return cmd
+
+    def run_until(self, cond, max_s=120.0):
+        end = self.t + max_s
+        while self.t < end:
+            self.step()
+            if cond():
+                return True
+        return False
+
+
+def test_motors_off_when_disarmed_idle_when_armed_on_the_ground():
+    s = Sim()
+    assert np.all(s.step(3) == 0.0)
+    assert s.c.home is not None
+    assert s.f.arm(s.t).ok
+    cmd = s.step()
+    assert np.allclose(cmd, s.store["MOT_SPIN_ARM"]) and not s.f.active, "Hold on the ground: idle"
+
+
+def test_takeoff_accepted_disarmed_climbs_when_armed_then_holds():
+    s = Sim()
+    s.step(10)
+    home_amsl = Origin().alt_amsl_m
+    assert s.f.takeoff(s.t, home_amsl + 5.0).ok and s.c.mode is Mode.TAKEOFF
+    s.step(250)  # a second disarmed in Takeoff: nothing moves
+    assert np.all(s.step() == 0.0) and s.p[2] == 0.0
+    s.f.arm(s.t)
+    t_arm = s.t
+    s.step()
+    ctrl = s.f.controller
+    assert len(ctrl.resets) == 1 and ctrl.resets[0][2] is not None, "reset at the climb, rotors at idle speed"
+    assert s.c.landed_state() == M.MAV_LANDED_STATE_TAKEOFF
+    s.step(int(1.0 / DT))
+    climb = -s.f.ref.p_ned_m[2] / (s.t - t_arm)
+    assert climb == pytest.approx(s.store["MPC_TKO_SPEED"], rel=0.02), "constant-speed climb from the arming"
+    assert s.run_until(lambda: s.c.mode is Mode.HOLD, 20.0)
+    s.step(500)
+    assert s.p[2] == pytest.approx(-5.0, abs=1e-6) and s.c.landed_state() == M.MAV_LANDED_STATE_IN_AIR
+
+
+def test_takeoff_below_home_is_denied():
+    s = Sim()
+    s.step(2)
+    d = s.f.takeoff(s.t, 10.0)  # MAVProxy-style relative altitude in an AMSL field
+    assert not d.ok and "AMSL" in d.reason
+
+
+def test_hover_land_touchdown_auto_disarm_and_landed_states():
+    s = Sim()
+    s.step(2)
+    s.f.takeoff(s.t)  # NaN: MIS_TAKEOFF_ALT
+    s.f.arm(s.t)
+    assert s.run_until(lambda: s.c.mode is Mode.HOLD, 20.0)
+    assert s.p[2] == pytest.approx(-s.store["MIS_TAKEOFF_ALT"], abs=0.01)
+    s.step(250)
+    assert s.f.land(s.t).ok
+    assert s.run_until(lambda: not s.c.armed, 30.0), "touchdown then auto-disarm"
+    assert s.states == [
+        M.MAV_LANDED_STATE_ON_GROUND,
+        M.MAV_LANDED_STATE_TAKEOFF,
+        M.MAV_LANDED_STATE_IN_AIR,
+        M.MAV_LANDED_STATE_LANDING,
+        M.MAV_LANDED_STATE_ON_GROUND,
+    ]
+    assert s.t - s.c.landed_at_s == pytest.approx(s.store["COM_DISARM_LAND"], abs=2 * DT)
+    assert np.all(s.step() == 0.0)
+
+
+def test_reference_is_continuous_across_mode_changes():
+    s = Sim()
+    s.step(2)
+    s.f.takeoff(s.t, Origin().alt_amsl_m + 8.0)
+    s.f.arm(s.t)
+    s.step(int(3.0 / DT))  # mid-climb
+    refs = s.f.controller.refs
+    s.f.hold(s.t)
+    s.step(50)
+    s.f.return_to_launch(s.t)
+    s.step(50)
+    s.f.land(s.t)
+    s.step(50)
+    jumps = np.abs(np.diff(np.array(refs), axis=0)).max()
+    assert jumps <= s.store["MPC_TKO_SPEED"] * DT * 1.01
+
+
+def test_reposition_flies_a_leg_then_holds():
+    s = Sim()
+    s.step(2)
+    assert not s.f.reposition(s.t, (5.0, 0.0, -3.0)).ok, "on the ground: denied"
+    s.f.takeoff(s.t, Origin().alt_amsl_m + 3.0)
+    s.f.arm(s.t)
+    assert s.run_until(lambda: s.c.mode is Mode.HOLD, 20.0)
+    assert s.f.reposition(s.t, (4.0, 3.0, math.nan), speed_m_s=1.0).ok
+    t0 = s.t
+    assert s.run_until(lambda: np.allclose(s.p[:2], [4.0, 3.0], atol=1e-6), 20.0)
+    assert s.t - t0 == pytest.approx(5.0, abs=0.05), "5 m at 1 m/s"
+    assert s.p[2] == pytest.approx(-3.0, abs=0.01) and s.c.mode is Mode.HOLD
+
+
+def _item(seq, cmd, n=0.0, e=0.0, alt=0.0, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, **kw):
+    lat, lon, _ = ned_to_geodetic(Origin(), n, e, 0.0)
+    return MissionItem(
+        seq, frame, cmd, current=int(seq == 0), x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=alt, **kw
+    )
+
+
+def test_mission_selected_disarmed_starts_at_arming_and_lands():
+    s = Sim()
+    s.step(2)
+    assert not s.f.set_mode(Mode.MISSION, s.t).ok, "no mission yet"
+    s.plans.replace(
+        0,
+        [
+            _item(0, M.MAV_CMD_NAV_TAKEOFF, alt=3.0),
+            _item(1, M.MAV_CMD_NAV_WAYPOINT, n=2.0, alt=3.0),
+            _item(2, M.MAV_CMD_NAV_LAND, frame=M.MAV_FRAME_MISSION),
+        ],
+    )
+    s.f.plan_changed(s.t)
+    assert s.f.mission_current()[1:3] == (3, M.MISSION_STATE_NOT_STARTED)
+    assert s.f.set_mode(Mode.MISSION, s.t).ok  # QGC: SET_MODE(MISSION) first, then arm
+    s.step(500)
+    assert s.p[2] == 0.0
+    s.f.arm(s.t)
+    assert s.run_until(lambda: not s.c.armed, 60.0)
+    from autopilot.mission import executor as ex
+
+    reached = [e.seq for e in s.f.events if isinstance(e, ex.ItemReached)]
+    assert reached == [0, 1, 2]
+    assert s.f.mission_current()[2] == M.MISSION_STATE_COMPLETE
+    assert s.p[0] == pytest.approx(2.0, abs=0.05) and s.p[2] == 0.0
+
+
+def test_controller_type_changes_only_on_the_ground_and_reload_gains():
+    s = Sim()
+    s.step(2)
+    assert s.store.set("CTRL_TYPE", 2, P.INT32).ok
+    assert s.f.controller.kind == "pid"
+    assert s.store.set("CTRL_PRESET", 1, P.INT32).ok  # paper gains for the PID
+    assert s.store["PID_XY_P"] == pytest.approx(P.preset_gains("paper", "pid")["PID_XY_P"])
+    s.f.takeoff(s.t)
+    s.f.arm(s.t)
+    s.step(500)
+    res = s.store.set("CTRL_TYPE", 0, P.INT32)
+    assert not res.ok and "ground" in res.reason and s.f.controller.kind == "pid"
+    assert s.store.set("PID_XY_P", 0.9).ok
+    assert s.f.controller.param_updates[-1] == {"PID_XY_P": pytest.approx(0.9)}, "gains change in flight"
+
+
+def test_untouched_gains_are_the_exact_preset_values():
+    s = Sim()
+    exact = P.preset_gains("default", "adaptive")
+    assert s.f.gain_values() == exact  # float64, not the float32 the GCS sees
+    s.store.set("SMC_LAM_XY", 1.7)
+    assert (
+        s.f.gain_values()["SMC_LAM_XY"] == pytest.approx(1.7)
+        and s.f.gain_values()["SMC_K_Z"] == exact["SMC_K_Z"]
+    )
+
+
+def test_bench_trajectory_arms_at_the_first_state_and_tracks_from_p0():
+    from autopilot import trajectories
+
+    store = P.ParamStore(P.default_table())
+    f = Flight(
+        store,
+        DT,
+        Origin(),
+        Plans(),
+        controller_factory=StandIn,
+        bench=trajectories.case2_ned,
+        bench_auto_arm=True,
+    )
+    f.commander.set_sim_link(True)
+    p0 = np.array([1.0, 2.0, -3.0])
+    for k in range(5):
+        f.step(k * DT, measurement(p0, np.zeros(3), np.zeros(3), np.zeros(3)), 0.0)
+    assert f.commander.armed and f.commander.mode is Mode.OFFBOARD
+    ctrl = f.controller
+    assert len(ctrl.resets) == 1 and ctrl.resets[0][2] is None, "reset like the offline loop (no rotor speed)"
+    expected = [p0 + trajectories.case2_ned(k * DT)[0] for k in range(5)]
+    assert np.allclose(ctrl.refs, expected)
+    assert f.commander.landed_state() == M.MAV_LANDED_STATE_IN_AIR
+
+
+def test_offboard_needs_a_stream_flies_it_and_holds_when_it_stops():
+    from autopilot.flight import OffboardTarget
+
+    s = Sim()
+    s.step(2)
+    assert not s.f.set_mode(Mode.OFFBOARD, s.t).ok, "no setpoint stream yet"
+    target = OffboardTarget(p_ned_m=np.array([1.0, 0.0, -2.0]), yaw_rad=0.0, wall_s=s.t)
+    s.f.offboard_setpoint(target)
+    s.step()
+    assert s.f.set_mode(Mode.OFFBOARD, s.t).ok
+    s.f.arm(s.t)
+    for _ in range(int(0.8 / DT)):  # the stream keeps coming (wall clock = simulated time here)
+        s.f.offboard_setpoint(OffboardTarget(p_ned_m=target.p_ned_m, yaw_rad=0.0, wall_s=s.t))
+        s.step()
+    assert s.f.active and np.allclose(s.p, [1.0, 0.0, -2.0])
+    s.step(int(s.store["COM_OF_LOSS_T"] / DT) + 2)  # the stream stops: COM_OBL_RC_ACT 0 ⇒ Hold
+    assert s.c.mode is Mode.HOLD and np.allclose(s.p, [1.0, 0.0, -2.0])
+
+
+def test_return_climbs_flies_home_and_lands():
+    s = Sim()
+    s.step(2)
+    s.f.takeoff(s.t, Origin().alt_amsl_m + 3.0)
+    s.f.arm(s.t)
+    assert s.run_until(lambda: s.c.mode is Mode.HOLD, 20.0)
+    assert s.f.reposition(s.t, (6.0, -2.0, -3.0), speed_m_s=2.0).ok
+    assert s.run_until(lambda: np.allclose(s.p, [6.0, -2.0, -3.0], atol=1e-3), 20.0)
+    assert s.f.return_to_launch(s.t).ok
+    top = [0.0]
+
+    def watch():
+        top[0] = min(top[0], s.p[2])
+        return not s.c.armed
+
+    assert s.run_until(watch, 120.0), "returned, landed and disarmed"
+    assert top[0] == pytest.approx(-s.store["RTL_RETURN_ALT"], abs=0.01), "climbed to RTL_RETURN_ALT first"
+    assert np.allclose(s.p, [0.0, 0.0, 0.0], atol=0.05)

@@ -1,0 +1,734 @@
+"""Zenoh telemetry of a real SIL vehicle (simulator + autopilot processes) in flight (docs/telemetry.md).
+
+One Zenoh router (`python -m gcs_scripts.zenoh_router`) on a free loopback port, one vehicle (the `conftest`
+factory, `--speed 0`) whose simulator and autopilot are clients of it, and `gcs_scripts.fly_rectangle.fly` as
+the ground station flying a small case-2 square (2 m at 1 m/s, takeoff to 2 m: ~18 s of simulated time):
+
+- flight A, recorded by `gcs_scripts.telemetry.Recorder`: every record of every topic has the documented
+  fields, types and units (checked by cross-topic physics: v = dp/dt, |specific force| = g at rest, rotor
+  speeds near hover, thrust near m·g, the autopilot's measurement = the simulator's truth), the delivered
+  rates in simulated time are the configured ones, the `control` stream has no gap and arrives in order,
+  and the recording scores like `fly` (same legs; tolerance below);
+- flight B, same vehicle: the router is stopped after the takeoff and restarted on the same port a second
+  later; the vehicle does not notice (lockstep, mission, tracking) and telemetry comes back;
+- flight C, a fresh vehicle whose telemetry points at a port with no router at all: the flight completes.
+
+Every process is stopped by pid, also on failure (the router here, the vehicles by the conftest factory).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from gcs_scripts import report as rp
+from gcs_scripts.fly_rectangle import FlightResult, fly
+from gcs_scripts.gcs_client import GcsError
+from gcs_scripts.report_data import Recording, euler_from_quaternion, load_recording
+from gcs_scripts.telemetry import Recorder
+from quadsil_common.mav import mavutil
+from quadsil_common.zenoh_config import client_config, client_config_json5, endpoint, free_local_port
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[1]
+SYSID = 1
+SQUARE = dict(case="case2", size_m=2.0, altitude_m=2.0, speed_m_s=1.0)  # legs 3..11 s, landed at ~15.4 s
+STREAM_HZ = {"state": 50.0, "motors": 50.0, "control": 50.0, "status": 2.0}  # the defaults (docs)
+MASS_KG, G_M_S2, V_MAX_V = 0.85, 9.81, 12.0  # Table 2 (the vehicle of the `ground` scenario)
+HOVER_RAD_S = math.sqrt(MASS_KG * G_M_S2 / (4 * 54.2e-6))  # ω at hover, T = b Σ ω² = m g: ~196 rad/s
+FLY_TIMEOUT_S = 90.0
+OUTAGE_S = 1.0  # wall seconds without a router in flight B
+B_SIZE_M = 4.0  # flight B's square: legs of 16 s, so that the telemetry is back well before the landing
+
+
+# --- processes ---------------------------------------------------------------------------------------------
+
+
+def stop_pid(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    """SIGTERM the process by its pid, then SIGKILL if it does not go."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.kill(proc.pid, signal.SIGTERM)
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=timeout_s)
+    except ProcessLookupError:
+        pass
+
+
+class RouterProcess:
+    """`python -m gcs_scripts.zenoh_router --port PORT` as a child process, restartable on the same port."""
+
+    def __init__(self, port: int, log_dir: Path):
+        self.port = port
+        self.endpoint = endpoint(port)
+        self.log_dir = log_dir
+        self.proc: subprocess.Popen | None = None
+        self.starts = 0
+
+    def start(self, timeout_s: float = 15.0) -> tuple[float, float]:
+        """Start it and wait until it says it listens; time.monotonic() of the spawn and of that line."""
+        self.starts += 1
+        spawned = time.monotonic()
+        log = self.log_dir / f"router{self.starts}.log"
+        with open(log, "w") as out:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "gcs_scripts.zenoh_router", "--port", str(self.port), "--no-reuse"],
+                cwd=REPO,
+                env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
+        deadline = time.monotonic() + timeout_s
+        while "listening on" not in log.read_text():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                pytest.fail(f"the Zenoh router did not start on {self.endpoint}:\n{log.read_text()}")
+            time.sleep(0.01)
+        return spawned, time.monotonic()
+
+    def stop(self) -> None:
+        if self.proc is not None:
+            stop_pid(self.proc)
+
+
+@pytest.fixture(scope="module")
+def router(tmp_path_factory):
+    r = RouterProcess(free_local_port(), tmp_path_factory.mktemp("router"))
+    r.start()
+    try:
+        yield r
+    finally:
+        r.stop()
+
+
+def telemetry_args(ep: str, cfg_dir: Path) -> dict:
+    """Both processes' options to publish to the router at `ep` (the simulator takes a config file only)."""
+    cfg = cfg_dir / "sim-client.json5"
+    cfg.write_text(client_config_json5([ep]))
+    return {
+        "ap_args": ("--zenoh", ep),
+        "sim_args": ("--telemetry-rate", f"{STREAM_HZ['state']:g}", "--zenoh-config", str(cfg)),
+    }
+
+
+@pytest.fixture(scope="module")
+def vehicle(router, module_vehicle_factory, tmp_path_factory):
+    args = telemetry_args(router.endpoint, tmp_path_factory.mktemp("zenoh"))
+    return module_vehicle_factory(scenario="ground", speed="0", **args)
+
+
+@pytest.fixture(scope="module")
+def session(router):
+    s = zenoh.open(client_config([router.endpoint]))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+def fly_square(v, tlog: Path, lines: list[str], **overrides) -> FlightResult:
+    """`fly` the square on vehicle `v`; a failure comes with the script's and the vehicle's output."""
+    try:
+        return fly(
+            f"udpin:127.0.0.1:{v.api_remote}",
+            **{**SQUARE, **overrides},
+            tlog_path=tlog,
+            timeout_s=FLY_TIMEOUT_S,
+            target_system=v.sysid,
+            out=lines.append,
+        )
+    except GcsError as e:
+        sim = v.sim_log.read_text(errors="replace")[-2000:] if v.sim_log else ""
+        pytest.fail(
+            f"flight failed: {e}\n--- fly\n"
+            + "\n".join(lines[-30:])
+            + f"\n--- autopilot\n{v.ap_stderr()[-2000:]}\n--- simulator\n{sim}"
+        )
+
+
+def sim_problems(v) -> list[str]:
+    """Lines of the simulator log that mean the lockstep was lost (it prints each state change)."""
+    bad = ("autopilot lost", "back to free-run", "without lockstep", "address changed")
+    text = v.sim_log.read_text(errors="replace")
+    return [line for line in text.splitlines() if any(b in line for b in bad)]
+
+
+# --- flight A: recorded ------------------------------------------------------------------------------------
+
+
+@dataclass
+class RecordedFlight:
+    result: FlightResult
+    rec: Recording
+    directory: Path
+    lines: list[str]
+    counts: dict[str, int]
+    wall_s: float
+
+    def raw(self, topic: str) -> list[tuple[float, dict]]:
+        """(rx_s, record) of every line of `<sysid>/<topic>.jsonl`, in receive order."""
+        path = self.directory / str(SYSID) / f"{topic}.jsonl"
+        out = []
+        for line in path.read_text(encoding="utf-8").splitlines():
+            obj = json.loads(line)
+            out.append((obj["rx_s"], obj["rec"]))
+        return out
+
+
+@pytest.fixture(scope="module")
+def flight_a(vehicle, session, tmp_path_factory) -> RecordedFlight:
+    d = tmp_path_factory.mktemp("flight_a")
+    rec = Recorder(d / "rec", session=session).start()
+    try:
+        # the subscription has reached the publishers once samples of both processes arrive
+        deadline = time.monotonic() + 30.0
+        while not all(rec.counts.get(f"{SYSID}/{t}", 0) > 10 for t in ("control", "state")):
+            assert time.monotonic() < deadline, f"no telemetry from the vehicle: {rec.counts}"
+            assert vehicle.ap.poll() is None and vehicle.sim.poll() is None, "a vehicle process died"
+            time.sleep(0.05)
+        lines: list[str] = []
+        t0 = time.monotonic()
+        result = fly_square(vehicle, d / "a.tlog", lines)
+        wall = time.monotonic() - t0
+        time.sleep(0.3)  # the last samples of the landed vehicle
+    finally:
+        counts = rec.stop()
+    return RecordedFlight(result, load_recording(d / "rec"), d / "rec", lines, counts, wall)
+
+
+# --- schema ------------------------------------------------------------------------------------------------
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _vec(n: int):
+    return lambda v: isinstance(v, list) and len(v) == n and all(_num(x) for x in v)
+
+
+def _bool(v) -> bool:
+    return isinstance(v, bool)
+
+
+def _str(v) -> bool:
+    return isinstance(v, str) and bool(v)
+
+
+def _int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+V3, V4 = _vec(3), _vec(4)
+COMMON = {"schema": lambda v: v == 1, "t_s": lambda v: _num(v) and v >= 0.0}
+STATE = {
+    **COMMON,
+    "time_usec": _int,
+    "p_ned_m": V3,
+    "v_ned_m_s": V3,
+    "q_wxyz": V4,
+    "euler_rad": V3,
+    "omega_frd_rad_s": V3,
+    "specific_force_frd_m_s2": V3,
+    "landed": _bool,
+    "crashed": _bool,
+    "link": lambda v: v in ("waiting", "free_run", "lockstep"),
+}
+MOTORS = {**COMMON, "motor_cmd_01": V4, "voltage_v": V4, "rotor_rad_s": V4}
+CONTROL_ALWAYS = {
+    **COMMON,
+    "mode": _str,
+    "armed": _bool,
+    "controller": lambda v: v in ("adaptive", "nonadaptive", "pid"),
+    "p_ned_m": V3,
+    "v_ned_m_s": V3,
+    "euler_rad": V3,
+    "omega_frd_rad_s": V3,
+    "p_ref_ned_m": V3,
+    "psi_ref_rad": _num,
+    "motor_cmd": V4,
+}
+CONTROL_ADAPTIVE = {  # docs/telemetry.md, "While the controller runs"
+    "p_d_ned_m": V3,
+    "pd_dot_ned_m_s": V3,
+    "pd_ddot_ned_m_s2": V3,
+    "p_err_ned_m": V3,
+    "s_m_s": V3,
+    "eta_hat_m_s2": V3,
+    "u_m_s2": V3,
+    "u_applied_m_s2": V3,
+    "thrust_n": _num,
+    "euler_d_rad": V3,
+    "euler_d_dot_rad_s": V3,
+    "z1_rad": V3,
+    "omega_d_rad_s": V3,
+    "omega_c_rad_s": V3,
+    "omega_c_dot_rad_s2": V3,
+    "alpha_rad": V3,
+    "e_rad": V3,
+    "z2_rad_s": V3,
+    "zeta_hat_rad_s2": V3,
+    "torque_nm": V3,
+    "thrust_alloc_n": _num,
+    "torque_alloc_nm": V3,
+    "omega_want_rad_s": V4,
+    "omega_hat_rad_s": V4,
+    "voltage_v": V4,
+    "tilt_limited": _bool,
+    "saturated": _bool,
+}
+STATUS = {
+    **COMMON,
+    "mode": _str,
+    "custom_mode": _int,
+    "armed": _bool,
+    "landed": _bool,
+    "landed_state": lambda v: _int(v) and 0 <= v <= 4,
+    "system_status": lambda v: _int(v) and 0 <= v <= 8,
+    "failsafes": lambda v: isinstance(v, list) and all(_str(x) for x in v),
+    "controller": _str,
+    "active": _bool,
+    "battery_remaining": lambda v: _num(v) and 0.0 <= v <= 1.0,
+}
+MISSION_EVENTS = {
+    "ItemReached": {"seq": _int},
+    "CurrentChanged": {"seq": _int},
+    "MissionComplete": {},
+    "Landed": {},
+    "plan": {"mission_type": _int, "what": _str},
+}
+
+
+def schema_problems(rec: dict, spec: dict, exact: bool = True) -> list[str]:
+    out = [f"{k}={rec.get(k)!r}" for k, ok in spec.items() if k not in rec or not ok(rec[k])]
+    if exact:
+        out += [f"undocumented field {k}" for k in rec if k not in spec]
+    return out
+
+
+def wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def check_records(records: list[dict], check) -> list[str]:
+    problems = []
+    for r in records:
+        for p in check(r):
+            problems.append(f"t_s={r.get('t_s')}: {p}")
+    return problems
+
+
+def test_state_records_follow_the_schema(flight_a):
+    recs = [r for _, r in flight_a.raw("state")]
+
+    def check(r):
+        out = schema_problems(r, STATE)
+        if out:
+            return out
+        if abs(r["time_usec"] - r["t_s"] * 1e6) > 1.0:
+            out.append(f"time_usec {r['time_usec']} is not t_s·1e6")
+        if abs(np.linalg.norm(r["q_wxyz"]) - 1.0) > 1e-6:
+            out.append("q_wxyz is not a unit quaternion")
+        if np.abs(wrap(euler_from_quaternion(r["q_wxyz"])[0] - r["euler_rad"])).max() > 1e-6:
+            out.append("euler_rad are not the ZYX angles of q_wxyz")
+        if r["landed"] and np.linalg.norm(r["v_ned_m_s"]) < 1e-3:  # at rest: the accelerometer reads g, up
+            f = r["specific_force_frd_m_s2"]
+            if abs(np.linalg.norm(f) - G_M_S2) > 0.05 or f[2] > -9.0:
+                out.append(f"specific force at rest {f} is not (0, 0, -g) m/s²")
+        if r["crashed"]:
+            out.append("crashed")
+        return out
+
+    assert not check_records(recs, check)[:5]
+    t = np.array([r["t_s"] for r in recs])
+    p = np.array([r["p_ned_m"] for r in recs])
+    v = np.array([r["v_ned_m_s"] for r in recs])
+    dp_dt = (p[2:] - p[:-2]) / (t[2:] - t[:-2])[:, None]
+    assert np.median(np.abs(dp_dt - v[1:-1])) < 1e-3  # m and m/s, same frame (central differences at 50 Hz)
+    assert np.abs(dp_dt - v[1:-1]).max() < 0.5  # at the corners' accelerations
+    assert -p[:, 2].min() == pytest.approx(SQUARE["altitude_m"] + SQUARE["size_m"], abs=0.3)  # NED: up is −z
+    assert {r["link"] for r in recs} == {"lockstep"}
+
+
+def test_motors_records_follow_the_schema(flight_a):
+    recs = [r for _, r in flight_a.raw("motors")]
+
+    def check(r):
+        out = schema_problems(r, MOTORS)
+        if out:
+            return out
+        cmd, volts, w = (np.array(r[k]) for k in ("motor_cmd_01", "voltage_v", "rotor_rad_s"))
+        if cmd.min() < 0.0 or cmd.max() > 1.0:
+            out.append(f"motor_cmd_01 {cmd} outside 0..1")
+        if np.abs(volts - cmd * V_MAX_V).max() > 1e-9:
+            out.append(f"voltage_v {volts} is not motor_cmd_01 · {V_MAX_V} V")
+        if w.min() < 0.0:
+            out.append(f"rotor_rad_s {w} negative")
+        return out
+
+    assert not check_records(recs, check)[:5]
+    state = flight_a.rec.topic(SYSID, "state")
+    motors = flight_a.rec.topic(SYSID, "motors")
+    assert np.array_equal(state.t_s, motors.t_s)  # published together, one pair per period
+    airborne = ~state["landed"].astype(bool)
+    assert airborne.sum() > 300
+    hover = motors["rotor_rad_s"][airborne].mean()
+    assert hover == pytest.approx(HOVER_RAD_S, rel=0.15)  # rad/s, not rpm (×9.5) nor rev/s (÷6.3)
+
+
+def test_control_records_follow_the_schema(flight_a):
+    recs = [r for _, r in flight_a.raw("control")]
+    running = [r for r in recs if "p_d_ned_m" in r]
+
+    def check(r):
+        with_internals = "p_d_ned_m" in r
+        spec = {**CONTROL_ALWAYS, **(CONTROL_ADAPTIVE if with_internals else {})}
+        out = schema_problems(r, spec)
+        if out or not with_internals:
+            return out
+        if not r["armed"]:
+            out.append("controller internals while disarmed")
+        if np.abs(np.subtract(r["p_ned_m"], r["p_d_ned_m"]) - r["p_err_ned_m"]).max() > 1e-9:
+            out.append("p_err_ned_m != p_ned_m - p_d_ned_m")
+        if np.abs(wrap(np.subtract(r["euler_rad"], r["euler_d_rad"]) - r["z1_rad"])).max() > 1e-9:
+            out.append("z1_rad != euler_rad - euler_d_rad")
+        if np.abs(np.subtract(r["z1_rad"], r["alpha_rad"]) - r["e_rad"]).max() > 1e-9:
+            out.append("e_rad != z1_rad - alpha_rad")
+        if np.abs(np.divide(r["voltage_v"], V_MAX_V) - r["motor_cmd"]).max() > 1e-9:
+            out.append("motor_cmd != voltage_v / v_max")
+        if not 0.0 <= r["thrust_n"] <= 4 * MASS_KG * G_M_S2:
+            out.append(f"thrust_n {r['thrust_n']}")
+        return out
+
+    assert not check_records(recs, check)[:5]
+    assert len(running) > 500 and {r["controller"] for r in recs} == {"adaptive"}
+    legs = [r for r in running if r["mode"] == "Mission" and -r["p_ref_ned_m"][2] > 1.0]
+    assert np.mean([r["thrust_n"] for r in legs]) == pytest.approx(MASS_KG * G_M_S2, rel=0.2)  # N
+
+    # the controller saw the simulator's truth (float32 on the HIL link), at the same simulated times
+    ctrl, state, motors = (flight_a.rec.topic(SYSID, t) for t in ("control", "state", "motors"))
+    common, ic, js = np.intersect1d(np.round(ctrl.t_s, 6), np.round(state.t_s, 6), return_indices=True)
+    assert len(common) > 0.95 * len(ctrl)
+    assert np.abs(ctrl["p_ned_m"][ic] - state["p_ned_m"][js]).max() < 1e-5
+    assert np.abs(wrap(ctrl["euler_rad"][ic] - state["euler_rad"][js])).max() < 1e-5
+    armed = ctrl["armed"][ic].astype(bool)
+    # what the simulator applied is what the autopilot says it sent, while armed (disarmed: all zero)
+    assert np.abs(ctrl["motor_cmd"][ic][armed] - motors["motor_cmd_01"][js][armed]).max() < 1e-6
+
+
+def test_status_and_mission_records_follow_the_schema(flight_a):
+    status = [r for _, r in flight_a.raw("status")]
+    assert not check_records(status, lambda r: schema_problems(r, STATUS))[:5]
+    assert any(r["armed"] and not r["landed"] and r["active"] for r in status)
+
+    mission = [r for _, r in flight_a.raw("mission")]
+
+    def check(r):
+        out = schema_problems(r, COMMON, exact=False)
+        ev = r.get("event")
+        if ev not in MISSION_EVENTS:
+            return out + [f"unknown event {ev!r}"]
+        return out + schema_problems(r, {**COMMON, "event": _str, **MISSION_EVENTS[ev]})
+
+    assert not check_records(mission, check)
+    reached = [r["seq"] for r in mission if r["event"] == "ItemReached"]
+    items = len(flight_a.result.items)
+    assert reached == list(range(items))  # every item once, in order: nothing lost, nothing reordered
+    assert mission[-1]["event"] == "MissionComplete"
+    t = [r["t_s"] for r in mission]
+    assert t == sorted(t)
+    # the events carry the same (simulated) times as the GCS saw MISSION_ITEM_REACHED (± one 25 Hz stream)
+    for r in mission:
+        if r["event"] == "ItemReached":
+            assert r["t_s"] * 1e3 == pytest.approx(flight_a.result.record.reached[r["seq"]], abs=45.0)
+
+
+def test_rates_in_simulated_time_and_control_complete_in_order(flight_a):
+    rates = {}
+    for topic, hz in STREAM_HZ.items():
+        rows = flight_a.raw(topic)
+        rx = np.array([rx for rx, _ in rows])
+        t = np.array([r["t_s"] for _, r in rows])
+        assert np.all(np.diff(t) > 0), f"{topic}: simulated time not increasing in receive order"
+        assert np.all(np.diff(rx) >= 0)
+        rate = (len(t) - 1) / (t[-1] - t[0])
+        rates[topic] = (rate, (len(t) - 1) / (rx[-1] - rx[0]), len(t))
+        assert rate == pytest.approx(hz, rel=0.01), f"{topic}: {rate:.2f} Hz of simulated time"
+        if hz == 50.0:
+            # every sample: one per 20 ms of simulated time, none missing, none twice
+            gaps = np.round(np.diff(t), 6)
+            assert set(gaps) == {round(1.0 / hz, 6)}, f"{topic}: gaps {sorted(set(gaps))[-3:]}"
+    print(
+        "\ndelivered rates (simulated Hz / wall Hz / samples): "
+        + ", ".join(f"{k} {r:.2f}/{w:.1f}/{n}" for k, (r, w, n) in rates.items())
+    )
+    # the whole flight is in the recording, from the ground to the ground
+    ctrl = flight_a.rec.topic(SYSID, "control")
+    t0, t1 = (ms / 1e3 for ms in flight_a.result.window_ms)
+    assert ctrl.t_s[0] < t0 - 1.0 and ctrl.t_s[-1] > t1 + 2.0
+
+
+def _get(session: zenoh.Session, name: str, timeout_s: float = 30.0) -> list[dict]:
+    """The replies to `get quadsil/<sysid>/<name>`, waiting for the vehicle's queryable to exist."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        got = [
+            json.loads(r.ok.payload.to_bytes())
+            for r in session.get(f"quadsil/{SYSID}/{name}", timeout=2.0)
+            if r.ok
+        ]
+        if got or time.monotonic() > deadline:
+            return got
+        time.sleep(0.2)
+
+
+def test_liveliness_and_queryables(vehicle, session):
+    params = _get(session, "params")
+    assert len(params) == 1 and params[0]["schema"] == 1 and _num(params[0]["t_s"])
+    assert params[0]["params"]["CTRL_TYPE"] == 0 and params[0]["params"]["MAV_SYS_ID"] == SYSID
+    status = _get(session, "status")
+    assert len(status) == 1 and not schema_problems(status[0], STATUS)
+    alive = [
+        str(r.ok.key_expr) for r in session.liveliness().get(f"quadsil/{SYSID}/alive", timeout=2.0) if r.ok
+    ]
+    assert alive and set(alive) == {f"quadsil/{SYSID}/alive"}  # one token key per vehicle (both processes)
+
+
+def test_recording_reproduces_the_metrics_fly_printed(flight_a, tmp_path):
+    """Same legs, same numbers within a tolerance.
+
+    Not zero because the two see different samples of the same flight: `fly` scores LOCAL_POSITION_NED against
+    POSITION_TARGET_LOCAL_NED at 25 Hz (TELEMETRY_HZ, float32 on the wire) and stamps a corner with the last
+    `time_boot_ms` it had received (ms-truncated, up to one 25 Hz period early); the recording scores the
+    simulator's truth against the executor's P_d at the 50 Hz `control` samples (float64) and stamps a corner
+    with the exact control step. Measured: RMS and max within 0.3 %, the legs' ends within 12 ms.
+    """
+    fly_m = flight_a.result.metrics
+    printed = "\n".join(flight_a.lines)
+    assert f"rms position error : {fly_m.rms_pos_err_m:.3f} m" in printed
+
+    result = rp.report(flight_a.directory, out_dir=tmp_path / "report", out=lambda s: None)
+    (f,) = result.flights
+    assert f.from_mission and f.controller == "adaptive" and f.case == "case2"
+    assert "items 1..5" in f.legs  # fly's legs: NAV_TAKEOFF (the start corner) .. the fourth corner
+    t0, t1 = (ms / 1e3 for ms in flight_a.result.window_ms)
+    assert f.window_s[0] == pytest.approx(t0, abs=0.045) and f.window_s[1] == pytest.approx(t1, abs=0.045)
+    m = f.metrics
+    assert m.samples == pytest.approx(2 * fly_m.samples, abs=5)  # 50 Hz against 25 Hz
+    assert m.rms_pos_err_m == pytest.approx(fly_m.rms_pos_err_m, rel=0.03, abs=0.003)
+    assert m.max_pos_err_m == pytest.approx(fly_m.max_pos_err_m, rel=0.05, abs=0.005)
+    # what MAVLink cannot carry, the recording has
+    assert math.isnan(fly_m.rms_att_err_deg) and math.isfinite(m.rms_att_err_deg)
+    assert math.isnan(fly_m.rms_torque_nm) and 0.0 < m.rms_torque_nm < 1.0
+    assert len(result.figures) == 5 and all(p.stat().st_size > 10_000 for p in result.figures)
+    print(f"\nfly: {fly_m}\nrecording: {m}")
+
+
+# --- flight B: the router restarts mid-flight --------------------------------------------------------------
+
+
+class Watch:
+    """Every sample of one vehicle with its wall receive time (callbacks only enqueue)."""
+
+    def __init__(self, session: zenoh.Session, sysid: int):
+        self.q: queue.SimpleQueue = queue.SimpleQueue()
+        self.samples: list[
+            tuple[float, str, dict | None]
+        ] = []  # (wall, topic, record) / (wall, "alive±", None)
+        q = self.q
+        self._subs = [
+            session.declare_subscriber(
+                f"quadsil/{sysid}/**",
+                lambda s: q.put((time.monotonic(), str(s.key_expr), s.payload.to_bytes())),
+            ),
+            session.liveliness().declare_subscriber(
+                f"quadsil/{sysid}/alive",
+                lambda s: q.put(
+                    (time.monotonic(), "alive+" if s.kind == zenoh.SampleKind.PUT else "alive-", b"")
+                ),
+            ),
+        ]
+
+    def drain(self, timeout_s: float = 0.0) -> list[tuple[float, str, dict | None]]:
+        new = []
+        try:
+            while True:
+                wall, key, payload = self.q.get(timeout=timeout_s) if timeout_s else self.q.get_nowait()
+                timeout_s = 0.0
+                rec = json.loads(payload) if payload else None
+                new.append((wall, key.rsplit("/", 1)[-1], rec))
+        except queue.Empty:
+            pass
+        self.samples += new
+        return new
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+
+
+class VehicleClock:
+    """The vehicle's simulated time as its GCS link shows it (`time_boot_ms`), independent of Zenoh: a thread
+    listening where the autopilot sends its GCS link, recording (wall, vehicle seconds)."""
+
+    def __init__(self, port: int, sysid: int):
+        self.samples: list[tuple[float, float]] = []
+        self._stop = threading.Event()
+        self._conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254)
+        self._sysid = sysid
+        self._thread = threading.Thread(target=self._run, name="vehicle-clock", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            m = self._conn.recv_match(blocking=True, timeout=0.1)
+            if m is not None and m.get_srcSystem() == self._sysid and hasattr(m, "time_boot_ms"):
+                self.samples.append((time.monotonic(), m.time_boot_ms / 1e3))
+
+    def between(self, w0: float, w1: float) -> np.ndarray:
+        return np.array([s for s in list(self.samples) if w0 <= s[0] <= w1]).reshape(-1, 2)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self._conn.close()
+
+
+def pace(samples: np.ndarray) -> float:
+    """Simulated seconds per wall second over (wall, vehicle s) samples."""
+    return float((samples[-1, 1] - samples[0, 1]) / (samples[-1, 0] - samples[0, 0]))
+
+
+def test_router_restart_mid_flight(vehicle, router, session, flight_a, tmp_path):
+    watch = Watch(session, SYSID)
+    clock = VehicleClock(vehicle.gcs_remote, SYSID)
+    box: dict = {}
+    lines: list[str] = []
+
+    def run():
+        try:
+            box["result"] = fly_square(vehicle, tmp_path / "b.tlog", lines, size_m=B_SIZE_M)
+        except BaseException as e:  # noqa: BLE001 - re-raised in the test thread
+            box["error"] = e
+
+    flight = threading.Thread(target=run, name="flight-b", daemon=True)
+    flight.start()
+    try:
+        # stop the router as soon as the takeoff is done (the first corner: the legs begin)
+        deadline = time.monotonic() + 60.0
+        while not any(
+            t == "mission" and r.get("event") == "ItemReached" and r.get("seq") == 1
+            for _, t, r in watch.drain(0.05)
+        ):
+            assert time.monotonic() < deadline and flight.is_alive(), "no takeoff: " + "\n".join(lines[-5:])
+        before = [(w, r["t_s"]) for w, t, r in watch.samples if t == "control"]
+        wall_stop = time.monotonic()
+        router.stop()
+        time.sleep(OUTAGE_S)
+        during = watch.drain()
+        wall_spawn, wall_up = router.start()
+        # wait for the control stream to come back
+        first_back = None
+        while first_back is None:
+            for w, t, r in watch.drain(0.05):
+                if t == "control" and w > wall_spawn:
+                    first_back = (w, r["t_s"])
+                    break
+            assert time.monotonic() < wall_up + 15.0, "telemetry did not come back after the router restart"
+        flight.join(FLY_TIMEOUT_S)
+        assert not flight.is_alive(), "flight B did not end"
+        time.sleep(0.5)
+        watch.drain()
+    finally:
+        watch.close()
+        clock.close()
+    if "error" in box:
+        raise box["error"]
+    result: FlightResult = box["result"]
+
+    # the outage really was one: nothing arrived while the router was away (but what was queued at the stop)
+    assert all(w < wall_stop + 0.2 for w, t, _ in during if t == "control")
+    recovery_s = first_back[0] - wall_spawn
+    (_, t_last), (w_back, t_back) = before[-1], first_back
+    # lockstep went on meanwhile (the vehicle's own clock, seen on MAVLink): no stall, and simulated time kept
+    # its pace. Lenient bounds: the router's own start-up and other processes share the CPUs with the vehicle.
+    outage = clock.between(wall_stop, w_back)
+    assert len(outage) > 10 and np.all(np.diff(outage[:, 1]) >= 0)
+    assert np.diff(outage[:, 0]).max() < 1.0, "the vehicle stalled while the router was away"
+    assert "simulator lost" not in vehicle.ap_stderr()
+    pace_before = pace(clock.between(wall_stop - 2.0, wall_stop))
+    pace_outage = pace(outage)
+    pace_after = pace(clock.between(w_back, w_back + 2.0))
+    assert pace_outage > 0.25 * pace_before, (pace_before, pace_outage, pace_after)
+    print(
+        f"\nrouter restart: stopped, {OUTAGE_S:g} s later a new router process (it said 'listening' "
+        f"{wall_up - wall_spawn:.2f} s after its spawn); control back {recovery_s:.2f} s after the spawn, "
+        f"{w_back - wall_stop:.2f} s after the stop ({t_back - t_last:.2f} s of simulated time without "
+        f"telemetry); vehicle pace before/during/after {pace_before:.2f}/{pace_outage:.2f}/{pace_after:.2f}x"
+    )
+    assert recovery_s < 5.0  # docs: about a second (the clients retry at least once a second)
+
+    after = [(w, t, r) for w, t, r in watch.samples if w >= w_back]
+    topics_back = {t for _, t, _ in after}
+    assert {"control", "state", "motors", "status", "mission"} <= topics_back
+    alive_events = [(round(w - wall_stop, 2), t) for w, t, _ in watch.samples if t.startswith("alive")]
+    print("alive events (wall s after the stop):", alive_events)
+    # the tokens went with the router, and came back with the new one
+    assert [t for _, t in alive_events if t == "alive-"] and alive_events[-1][1] == "alive+", alive_events
+    ctrl_t = np.array([r["t_s"] for _, t, r in after if t == "control"])
+    assert set(np.round(np.diff(ctrl_t), 6)) == {0.02}  # complete again after the restart
+    assert {r["link"] for _, t, r in after if t == "state"} == {"lockstep"}
+    events = [r for _, t, r in after if t == "mission"]
+    assert events and events[-1]["event"] == "MissionComplete"  # the mission went on to its end
+    assert not sim_problems(vehicle)
+
+    # and the flight itself did not notice: every item reached in order, tracking like flight A's
+    assert sorted(result.record.reached) == list(range(len(result.items)))
+    times = [result.record.reached[k] for k in range(len(result.items))]
+    assert times == sorted(times)
+    a, b = flight_a.result.metrics, result.metrics
+    print(
+        f"fly metrics rms/max: flight A {a.rms_pos_err_m:.3f}/{a.max_pos_err_m:.3f} m, "
+        f"B {b.rms_pos_err_m:.3f}/{b.max_pos_err_m:.3f} m"
+    )
+    assert b.rms_pos_err_m < 1.3 * a.rms_pos_err_m + 0.02  # same corners, longer legs: not worse
+    assert b.max_pos_err_m < 1.3 * a.max_pos_err_m + 0.02
+    assert re.search(r"rms position error : [0-9.]+ m", "\n".join(lines))
+
+
+# --- flight C: no router at all ----------------------------------------------------------------------------
+
+
+def test_flight_without_any_router(vehicle_factory, tmp_path):
+    nobody = endpoint(free_local_port())  # nothing listens there, ever
+    v = vehicle_factory(scenario="ground", speed="0", **telemetry_args(nobody, tmp_path))
+    lines: list[str] = []
+    result = fly_square(v, tmp_path / "c.tlog", lines, size_m=1.0)
+    assert sorted(result.record.reached) == list(range(len(result.items)))
+    assert result.metrics.rms_pos_err_m < 0.5
+    assert not sim_problems(v)
+    t0 = time.monotonic()
+    stop_pid(v.ap)  # the autopilot's last line counts its errors
+    t1 = time.monotonic()
+    stop_pid(v.sim)
+    print(f"\nno router: autopilot stopped in {t1 - t0:.2f} s, simulator in {time.monotonic() - t1:.2f} s")
+    assert re.search(r"stopped: \d+ control steps, .* 0 errors", v.ap_stderr()), v.ap_stderr()[-1500:]
+    assert "Traceback" not in v.ap_stderr()
