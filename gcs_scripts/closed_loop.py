@@ -30,6 +30,12 @@ def measurement_of(x: np.ndarray):
     return measurement_from_odometry(f[0:3], f[3:6], f[6:10], f[10:13])
 
 
+def wire_motor_cmd(motor_cmd: np.ndarray) -> np.ndarray:
+    """The motor command as the simulator applies it after HIL_ACTUATOR_CONTROLS: float32, NaN → 0, clipped."""
+    c = np.asarray(motor_cmd, dtype=np.float32).astype(np.float64)
+    return np.clip(np.nan_to_num(c, nan=0.0), 0.0, 1.0)
+
+
 @dataclass
 class RunLog:
     """Samples at the log rate; arrays with one row per sample."""
@@ -119,7 +125,7 @@ def run_case(
         ref = Reference(p_ref[k], 0.0)
         meas = measurement_of(plant.x)
         cmd = ctrl.step(meas, ref)
-        volts = np.clip(cmd.motor_cmd, 0.0, 1.0) * v_max
+        volts = wire_motor_cmd(cmd.motor_cmd) * v_max
         omega_r = plant.x[13:17]
         power[k] = float(np.sum(volts * (volts - k_e * omega_r)) / r_dc)
         if k % log_every == 0:
@@ -137,7 +143,7 @@ def run_case(
             log.rotor_rad_s.append(omega_r.copy())
             if progress is not None and k % (log_every * 250) == 0:
                 progress(k / n)
-        plant.advance(cmd.motor_cmd, dt)
+        plant.advance(wire_motor_cmd(cmd.motor_cmd), dt)
         if not np.all(np.isfinite(plant.x)) or np.linalg.norm(plant.x[0:3] - p_ref[k]) > divergence_m:
             diverged = True
             break
