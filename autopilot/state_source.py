@@ -22,7 +22,7 @@ def euler_from_quat_wxyz(w: float, x: float, y: float, z: float) -> tuple[float,
 
 
 def measurement_from_odometry(pos_ned_m, vel_ned_m_s, q_wxyz, rates_frd_rad_s) -> Measurement:
-    """Measurement from ODOMETRY fields (frame and child frame LOCAL_NED: position and velocity in NED; rates body FRD)."""
+    """Measurement from ODOMETRY fields (frame and child frame LOCAL_NED: p, v in NED; rates body FRD)."""
     q = [float(v) for v in q_wxyz]
     n = math.sqrt(sum(v * v for v in q))
     q = [v / n for v in q]

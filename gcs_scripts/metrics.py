@@ -28,7 +28,9 @@ def tracking_metrics(p_ned_m, p_d_ned_m, euler_rad, euler_d_rad, torque_nm=None,
     pd = np.asarray(p_d_ned_m, float)
     e_pos = np.linalg.norm(p - pd, axis=1)
     e_att = np.linalg.norm(wrap_pi(np.asarray(euler_rad, float) - np.asarray(euler_d_rad, float)), axis=1)
-    rms_tau = float(np.sqrt(np.mean(np.sum(np.asarray(torque_nm) ** 2, axis=1)))) if torque_nm is not None else float("nan")
+    rms_tau = float("nan")
+    if torque_nm is not None:
+        rms_tau = float(np.sqrt(np.mean(np.sum(np.asarray(torque_nm) ** 2, axis=1))))
     energy = float(np.sum(power_w) * dt_s) if power_w is not None and dt_s else float("nan")
     return TrackingMetrics(
         rms_pos_err_m=float(np.sqrt(np.mean(e_pos**2))),
