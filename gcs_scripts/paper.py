@@ -67,12 +67,13 @@ def main(argv: list[str] | None = None) -> int:
         label = f"[{i:2d}/{len(combos)}] {case} {sc:12s} {kind:11s} {preset:7s}"
 
         def progress(f, label=label):
-            print(f"\r{label} {100 * f:5.1f} %", end="", flush=True)
+            if sys.stdout.isatty():  # a live percentage for a person; logs get one line per run
+                print(f"\r{label} {100 * f:5.1f} %", end="", flush=True)
 
         r = run_case(case, kind, preset, sc, duration_s=a.duration, seed=a.seed, progress=progress)
         results.append(r)
         status = "DIVERGED" if r.diverged else f"rms {r.metrics.rms_pos_err_m:.3f} m"
-        print(f"\r{label} done in {r.wall_s:5.2f} s ({r.sim_s / r.wall_s:5.0f}x real time), {status}", flush=True)
+        print(f"{chr(13) if sys.stdout.isatty() else ''}{label} done in {r.wall_s:5.2f} s ({r.sim_s / r.wall_s:5.0f}x real time), {status}", flush=True)
 
     rows = [_row(r) for r in results]
     table = format_table(rows)

@@ -15,7 +15,8 @@ QUIET = dataclasses.replace(GROUND, force_sigma_n=0.0, torque_sigma_nm=0.0)
 
 
 def test_landed_vehicle_stays_exactly_still_with_disturbances_and_wind():
-    plant = Plant(dataclasses.replace(load_scenario("payload_wind"), initial_psi_rad=0.8))
+    # the payload-and-wind vehicle, but starting landed
+    plant = Plant(dataclasses.replace(load_scenario("payload_wind"), airborne=False, initial_psi_rad=0.8))
     x0 = plant.x.copy()
     cmd = np.full(4, 0.8 * plant.params.hover_motor_cmd())  # spinning, below hover thrust
     for _ in range(2500):  # 10 s
