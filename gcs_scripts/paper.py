@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import sys
 import time
 from pathlib import Path
@@ -25,6 +26,10 @@ HEADER = ("case", "scenario", "controller", "preset", "rms_pos_m", "max_pos_m", 
 
 def _row(r) -> tuple:
     m = r.metrics
+    if r.diverged:  # position error beyond 50 m: say when, not "inf"
+        where = f"div@{r.sim_s:.0f}s"
+        return (r.case, r.scenario, r.kind, r.preset, where, where, f"{m.rms_att_err_deg:.3f}",
+                f"{m.rms_torque_nm:.4f}", f"{m.energy_j / 1e3:.2f}")
     return (r.case, r.scenario, r.kind, r.preset, f"{m.rms_pos_err_m:.3f}", f"{m.max_pos_err_m:.3f}",
             f"{m.rms_att_err_deg:.3f}", f"{m.rms_torque_nm:.4f}", f"{m.energy_j / 1e3:.2f}")
 
@@ -44,7 +49,11 @@ def degradation_table(results) -> str:
         if sc != "paper" or (case, "payload_wind", kind, preset) not in by:
             continue
         w = by[(case, "payload_wind", kind, preset)]
-        lines.append(f"{case:6s} {kind:12s} {preset:8s} {v:17.3f}  {w:24.3f}  {w / v if v else float('nan'):5.2f}")
+        if math.isinf(v) or math.isinf(w):
+            lines.append(f"{case:6s} {kind:12s} {preset:8s} {'diverged' if math.isinf(v) else f'{v:.3f}':>17s}  "
+                         f"{'diverged' if math.isinf(w) else f'{w:.3f}':>24s}      -")
+            continue
+        lines.append(f"{case:6s} {kind:12s} {preset:8s} {v:17.3f}  {w:24.3f}  {w / v:5.2f}")
     return "\n".join(lines)
 
 
@@ -73,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         r = run_case(case, kind, preset, sc, duration_s=a.duration, seed=a.seed, progress=progress)
         results.append(r)
         status = "DIVERGED" if r.diverged else f"rms {r.metrics.rms_pos_err_m:.3f} m"
-        print(f"{chr(13) if sys.stdout.isatty() else ''}{label} done in {r.wall_s:5.2f} s ({r.sim_s / r.wall_s:5.0f}x real time), {status}", flush=True)
+        cr = "\r" if sys.stdout.isatty() else ""
+        print(f"{cr}{label} done in {r.wall_s:5.2f} s ({r.sim_s / r.wall_s:5.0f}x real time), {status}", flush=True)
 
     rows = [_row(r) for r in results]
     table = format_table(rows)
