@@ -33,7 +33,7 @@ def measurement_of(x: np.ndarray):
 def wire_motor_cmd(motor_cmd: np.ndarray) -> np.ndarray:
     """The motor command as the simulator applies it after HIL_ACTUATOR_CONTROLS: float32, NaN → 0, clipped."""
     c = np.asarray(motor_cmd, dtype=np.float32).astype(np.float64)
-    return np.clip(np.nan_to_num(c, nan=0.0), 0.0, 1.0)
+    return np.fmin(np.fmax(c, 0.0), 1.0)  # fmax/fmin drop NaN: NaN -> 0
 
 
 @dataclass
@@ -125,9 +125,10 @@ def run_case(
         ref = Reference(p_ref[k], 0.0)
         meas = measurement_of(plant.x)
         cmd = ctrl.step(meas, ref)
-        volts = wire_motor_cmd(cmd.motor_cmd) * v_max
+        applied = wire_motor_cmd(cmd.motor_cmd)
+        volts = applied * v_max
         omega_r = plant.x[13:17]
-        power[k] = float(np.sum(volts * (volts - k_e * omega_r)) / r_dc)
+        power[k] = float(volts @ (volts - k_e * omega_r)) / r_dc
         if k % log_every == 0:
             it = ctrl.internals()
             log.t_s.append(t_grid[k])
@@ -143,8 +144,8 @@ def run_case(
             log.rotor_rad_s.append(omega_r.copy())
             if progress is not None and k % (log_every * 250) == 0:
                 progress(k / n)
-        plant.advance(wire_motor_cmd(cmd.motor_cmd), dt)
-        if not np.all(np.isfinite(plant.x)) or np.linalg.norm(plant.x[0:3] - p_ref[k]) > divergence_m:
+        plant.advance(applied, dt)
+        if k % 25 == 0 and not (np.linalg.norm(plant.x[0:3] - p_ref[k]) <= divergence_m):  # NaN fails too
             diverged = True
             break
     wall = time.perf_counter() - t0
