@@ -3,7 +3,7 @@
 import importlib
 import sys
 
-SUITES = ["benchmarks.offline", "benchmarks.sil"]
+SUITES = ["benchmarks.offline", "benchmarks.sil", "benchmarks.telemetry"]
 
 
 def main(argv: list[str]) -> int:

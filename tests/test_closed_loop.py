@@ -1,0 +1,74 @@
+"""The in-process closed loop (real plant + real controllers): seeded, shortened case-study runs with tracking
+bounds per controller, determinism, and the paper-preset finding documented in docs/paper.md."""
+
+import numpy as np
+import pytest
+
+from gcs_scripts.closed_loop import reference_table, run_case, wire_motor_cmd
+from gcs_scripts.metrics import tracking_metrics
+
+SHORT_S = 50.0  # the first leg and the first corner of case 2 (x forward 20 m, then up)
+
+
+@pytest.mark.parametrize(
+    ("kind", "rms_max_m", "max_max_m"),
+    [("adaptive", 0.08, 0.6), ("nonadaptive", 0.10, 0.5), ("pid", 0.08, 0.5)],
+)
+def test_default_presets_track_case2_within_bounds(kind, rms_max_m, max_max_m):
+    r = run_case("case2", kind, "default", "paper", duration_s=SHORT_S, seed=3)
+    assert not r.diverged
+    assert r.metrics.rms_pos_err_m < rms_max_m
+    assert r.metrics.max_pos_err_m < max_max_m
+    assert r.metrics.rms_att_err_deg < 8.0
+    # the vehicle really went along the square: 20 m north, then climbing
+    assert r.log["p"][-1][0] == pytest.approx(20.0, abs=0.5)
+    assert r.log["p"][-1][2] < -4.0
+
+
+def test_same_seed_same_flight_other_seed_other_flight():
+    a = run_case("case1", "adaptive", "default", "paper", duration_s=8.0, seed=7)
+    b = run_case("case1", "adaptive", "default", "paper", duration_s=8.0, seed=7)
+    c = run_case("case1", "adaptive", "default", "paper", duration_s=8.0, seed=8)
+    np.testing.assert_array_equal(a.log["p"], b.log["p"])
+    assert np.abs(a.log["p"] - c.log["p"]).max() > 1e-6
+
+
+def test_paper_adaptive_gains_diverge_as_documented():
+    """docs/paper.md: Section 5's adaptive gains (K1 = K2 = 0.1) diverge in a faithful simulation."""
+    r = run_case("case2", "adaptive", "paper", "paper", duration_s=80.0, seed=0)
+    assert r.diverged and 30.0 < r.sim_s < 80.0
+
+
+def test_adaptive_absorbs_payload_and_wind_better_than_nonadaptive():
+    ad = run_case("case2", "adaptive", "default", "payload_wind", duration_s=30.0, seed=0)
+    na = run_case("case2", "nonadaptive", "default", "payload_wind", duration_s=30.0, seed=0)
+    assert ad.metrics.rms_pos_err_m < 0.5 * na.metrics.rms_pos_err_m
+
+
+def test_reference_is_eq56():
+    t = np.array([0.0, 20.0, 40.0, 60.0, 100.0, 140.0, 160.0])
+    p = reference_table("case2", t)
+    np.testing.assert_allclose(p[:, 0], [0, 10, 20, 20, 10, 0, 0])
+    np.testing.assert_allclose(-p[:, 2], [0, 0, 0, 10, 20, 10, 0])  # altitude up
+    np.testing.assert_allclose(p[:, 1], 0.0)
+
+
+def test_wire_motor_cmd_is_what_the_simulator_applies():
+    np.testing.assert_array_equal(wire_motor_cmd(np.array([np.nan, -0.2, 0.1, 1.7])), [0.0, 0.0, np.float32(0.1), 1.0])
+
+
+def test_metrics_oracle():
+    t = np.linspace(0, 1, 101)
+    p_d = np.zeros((101, 3))
+    p = np.zeros((101, 3))
+    p[:, 0] = 0.3  # constant 0.3 m error
+    p[50, 1] = 0.4  # one sample 0.5 m off
+    eul = np.zeros((101, 3))
+    eul_d = np.zeros((101, 3))
+    eul_d[:, 2] = np.radians(359.0)  # 1 deg error across the wrap
+    m = tracking_metrics(p, p_d, eul, eul_d, np.zeros((101, 3)), np.full(101, 10.0), 0.01)
+    assert m.max_pos_err_m == pytest.approx(0.5)
+    assert m.rms_pos_err_m == pytest.approx(np.sqrt((100 * 0.09 + 0.25) / 101))
+    assert m.rms_att_err_deg == pytest.approx(1.0)
+    assert m.energy_j == pytest.approx(10.1)
+    assert t.size == m.samples
