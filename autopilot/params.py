@@ -140,11 +140,13 @@ def gain_decls() -> tuple[ParamDecl, ...]:
     """The controller gains (declared in ``autopilot.control.gains.PARAMS``) as parameter declarations."""
     from autopilot.control import gains as g  # the controllers' own table
 
+    # defaults = the `default` preset of the default CTRL_TYPE (adaptive), i.e. the tuned gains, not the table's
+    start = g.preset_values("default", "adaptive")
     return tuple(
         ParamDecl(
             gp.name,
             INT32 if gp.is_int else REAL32,
-            float(gp.default),
+            float(start[gp.name]),
             float(gp.min),
             float(gp.max),
             gp.unit,

@@ -32,7 +32,8 @@ def test_table_holds_the_gains_and_the_px4_names():
     table = P.default_table()
     for gp in gains.PARAMS:  # declared once, in gains.py
         d = table.decl(gp.name)
-        assert (d.default, d.min, d.max, d.unit) == (gp.default, gp.min, gp.max, gp.unit)
+        start = gains.preset_values("default", "adaptive")[gp.name]  # the tuned preset of the default CTRL_TYPE
+        assert (d.default, d.min, d.max, d.unit) == (start, gp.min, gp.max, gp.unit)
         assert d.ptype == (P.INT32 if gp.is_int else P.REAL32)
     for name in (
         "MIS_TAKEOFF_ALT",
