@@ -29,6 +29,10 @@ Motors: all zero when disarmed or terminated; ``MOT_SPIN_ARM`` (idle) when armed
 climbing; the controller's command otherwise. The controller is reset (``Controller.reset``) when a climb from
 the ground begins, so its estimates do not wind up on the ground.
 
+Telemetry of the loops (ATTITUDE_TARGET, NAV_CONTROLLER_OUTPUT): :meth:`Flight.attitude_setpoint` (Θ_d, Ω_c,
+normalised thrust of the latest control step) and :meth:`Flight.nav_target` (the leg being flown), both None
+while the controller does not fly.
+
 Controller switching: ``CTRL_TYPE`` / ``CTRL_PRESET`` rebuild the controller (its state starts over) and
 reload that preset's gains for that kind into the gain parameters; both are refused while flying. A gain
 parameter changes the running controller's gains from the next step (``Controller.set_params``), in flight
@@ -40,6 +44,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -106,6 +111,23 @@ def decode_position_target(msg, wall_s: float) -> OffboardTarget | str:
     return t
 
 
+class AttitudeSetpoint(NamedTuple):
+    """The attitude loop's setpoint of one control step (ATTITUDE_TARGET)."""
+
+    euler_d_rad: np.ndarray  # (3,) Θ_d = (φ_d, θ_d, ψ_d)
+    omega_c_rad_s: np.ndarray  # (3,) Ω_c, body FRD
+    thrust_01: float  # collective thrust T / T_max
+
+
+class NavTarget(NamedTuple):
+    """What the navigator flies to (NAV_CONTROLLER_OUTPUT); NED metres."""
+
+    target_ned_m: np.ndarray
+    start_ned_m: np.ndarray | None
+    ref_ned_m: np.ndarray
+    psi_rad: float
+
+
 # ------------------------------------------------------------------------------------------------------------
 # the glue
 
@@ -154,6 +176,7 @@ class Flight:
         self._seen_mode_changes = self.commander.mode_changes
         self._need_enter = True
         self._climb_key: tuple[int, int] | None = None  # (arming, mode entry) of the last climb from ground
+        self._att_sp_cache: tuple[float, AttitudeSetpoint | None] | None = None
 
     # --- controller -----------------------------------------------------------------------------------------
     def gain_values(self) -> dict[str, float]:
@@ -637,6 +660,57 @@ class Flight:
             c.disarm(now_s, force=True, why="offboard lost")
         else:  # 0 position, 1 altitude, 2 stabilized, 5 hold: quadsil has no manual modes and holds
             c.set_mode(Mode.HOLD, "Offboard lost: holding")
+
+    # --- setpoints for telemetry (ATTITUDE_TARGET, NAV_CONTROLLER_OUTPUT) -----------------------------------
+    def attitude_setpoint(self) -> AttitudeSetpoint | None:
+        """The attitude loop's setpoint of the latest control step while the controller flies, else None.
+
+        Θ_d is the attitude reference (Eqs. 30–31), the rates are the command-filtered Ω_c (Eq. 40; the PID's
+        rate reference Ω_r), the thrust is the wanted collective thrust T (Eq. 32) as a fraction 0..1 of the
+        nominal model's maximum thrust (4 b ω_max²). Computed once per control step.
+        """
+        if not self.active:
+            return None
+        if self._att_sp_cache is not None and self._att_sp_cache[0] == self.now_s:
+            return self._att_sp_cache[1]
+        internals = getattr(self.controller, "internals", None)
+        d = internals() if internals is not None else {}
+        sp = None
+        if "euler_d_rad" in d and "thrust_n" in d:
+            rates = d.get("omega_c_rad_s", d.get("omega_ref_rad_s"))
+            nominal = getattr(self.controller, "nominal", None)
+            t_max = nominal.thrust_max_n if nominal is not None else math.nan
+            thrust = float(d["thrust_n"]) / t_max if t_max > 0 else math.nan
+            sp = AttitudeSetpoint(
+                np.asarray(d["euler_d_rad"], dtype=np.float64),
+                np.zeros(3) if rates is None else np.asarray(rates, dtype=np.float64),
+                min(max(thrust, 0.0), 1.0) if math.isfinite(thrust) else 0.0,
+            )
+        self._att_sp_cache = (self.now_s, sp)
+        return sp
+
+    def nav_target(self) -> NavTarget | None:
+        """Where the navigator is going while the controller flies (NAV_CONTROLLER_OUTPUT), else None.
+
+        ``target_ned_m`` is the end of the executor's current leg (waypoint, loiter, reposition, home, the
+        takeoff altitude, the land point) or the offboard setpoint; ``start_ned_m`` the leg's start (None
+        for offboard); ``ref_ned_m`` and ``psi_rad`` the reference P_d(t), ψ_d the controller tracks now.
+        """
+        if not self.active or self.meas is None:
+            return None
+        ref = np.asarray(self.ref.p_ned_m, dtype=np.float64)
+        if self.commander.mode is Mode.OFFBOARD:
+            target = self.offboard_ref if self.offboard_ref is not None else ref
+            return NavTarget(np.asarray(target, dtype=np.float64), None, ref, float(self.ref.psi_rad))
+        leg = self.exec_state.leg if self.exec_state is not None else None
+        if leg is None:
+            return NavTarget(ref, None, ref, float(self.ref.psi_rad))
+        return NavTarget(
+            np.asarray(leg.end_ned_m, dtype=np.float64),
+            np.asarray(leg.start_ned_m, dtype=np.float64),
+            ref,
+            float(self.ref.psi_rad),
+        )
 
     # --- status for telemetry -------------------------------------------------------------------------------
     def status(self) -> dict:

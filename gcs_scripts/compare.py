@@ -43,19 +43,21 @@ def free_udp_port() -> int:
 
 
 def vehicle_processes(instance: int = 0, *, speed: float = 0.0, seed: int | None = None,
-                      scenario: str | None = None, echo=None, extra_autopilot_args: tuple[str, ...] = ()):
+                      scenario: str | None = None, echo=None, extra_autopilot_args: tuple[str, ...] = (),
+                      sim_args: tuple[str, ...] = ()):
     """A (not yet started) :class:`VehicleProcesses` on free loopback ports, and the URL to fly it over.
 
     The HIL port, both local ports of the autopilot and the API link's remote port are free ports, so the
     vehicle never collides with a ``quadsil up`` running on the default ports; the GCS link still sends to
     14550, so a QGroundControl that is open shows the flight. Use it as a context manager: started and in
-    lockstep inside, both processes stopped by pid after (also on failure).
+    lockstep inside, both processes stopped by pid after (also on failure). ``extra_autopilot_args`` and
+    ``sim_args`` are appended to the autopilot's and the simulator's command lines.
     """
     api_remote = free_udp_port()
     args = ["--api-remote", str(api_remote), "--gcs-port", str(free_udp_port()),
             "--api-port", str(free_udp_port()), *extra_autopilot_args]
     vehicle = VehicleProcesses(instance, seed=seed, scenario=scenario, speed=speed, hil_port=free_udp_port(),
-                               autopilot_args=args, echo=echo)
+                               autopilot_args=args, sim_args=sim_args, echo=echo)
     return vehicle, f"udpin:{LOCALHOST}:{api_remote}"
 
 
@@ -150,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     say(format_table(rows))
     if not any(f.attitude_available for f in results):
         say("rms_att_deg n/a: the vehicle sends no ATTITUDE_TARGET")
+    else:
+        say("attitude: ATTITUDE vs ATTITUDE_TARGET (Θ_d), paired by time_boot_ms")
     table_path = args.out / f"compare_{case}.json"
     table_path.write_text(json.dumps(
         [dict(zip(HEADER, r, strict=True)) | {"tlog": str(f.tlog_path), "metrics": f.metrics.as_dict()}

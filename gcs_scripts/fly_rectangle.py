@@ -28,7 +28,10 @@ corner:
 - position error ``|P − P_d|``: LOCAL_POSITION_NED against POSITION_TARGET_LOCAL_NED (the vehicle's reference
   P_d), the reference interpolated linearly at each position's ``time_boot_ms`` (both are requested at the
   same rate, so they come from the same control step and the interpolation is exact);
-- attitude error: ATTITUDE against ATTITUDE_TARGET when the vehicle sends it, else reported unavailable;
+- attitude error ``|Θ − Θ_d|`` (roll, pitch, yaw wrapped): ATTITUDE against ATTITUDE_TARGET (Θ_d from its
+  quaternion), both requested at the same rate: the vehicle sends same-rate streams in the same control step,
+  so they are paired by equal ``time_boot_ms`` (a vehicle that does not phase-align its streams is paired
+  with the latest earlier target instead); reported unavailable when the vehicle sends no ATTITUDE_TARGET;
 - energy: ∫ V·I dt of SYS_STATUS' battery voltage and current (the vehicle's battery model), torque: not on
   MAVLink (unavailable).
 """
@@ -173,6 +176,21 @@ def legs_window(items: Sequence[MissionItem], reached: dict) -> tuple[int, int] 
     return reached[first], reached[last]
 
 
+def paired_attitude(att: np.ndarray, att_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows (t_ms, roll, pitch, yaw) of ATTITUDE and ATTITUDE_TARGET aligned by ``time_boot_ms``.
+
+    Samples with a target of the same ``time_boot_ms`` (the same control step) are paired exactly; if fewer
+    than two are, every attitude sample gets the latest target at or before it (zero-order hold: angles are
+    not interpolated across ±π).
+    """
+    att_d = att_d[np.argsort(att_d[:, 0], kind="stable")]
+    idx = np.clip(np.searchsorted(att_d[:, 0], att[:, 0], side="right") - 1, 0, len(att_d) - 1)
+    same = att_d[idx, 0] == att[:, 0]
+    if np.count_nonzero(same) >= 2:
+        return att[same], att_d[idx[same]]
+    return att, att_d[idx]
+
+
 def compute_metrics(record: FlightRecord, window_ms: tuple[int, int]) -> tuple[TrackingMetrics, bool, bool]:
     """Tracking metrics over ``window_ms``; also whether attitude and energy were available."""
     t0, t1 = window_ms
@@ -194,10 +212,9 @@ def compute_metrics(record: FlightRecord, window_ms: tuple[int, int]) -> tuple[T
         att = att[(att[:, 0] >= max(t0, att_d[0, 0])) & (att[:, 0] <= min(t1, att_d[-1, 0]))]
         attitude_available = len(att) > 1
     if attitude_available:
-        # nearest earlier target (zero-order hold: angles must not be interpolated across ±π)
-        idx = np.clip(np.searchsorted(att_d[:, 0], att[:, 0], side="right") - 1, 0, len(att_d) - 1)
+        att, att_d = paired_attitude(att, att_d)
         still = np.zeros((len(att), 3))
-        rms_att = tracking_metrics(still, still, att[:, 1:4], att_d[idx, 1:4]).rms_att_err_deg
+        rms_att = tracking_metrics(still, still, att[:, 1:4], att_d[:, 1:4]).rms_att_err_deg
     else:
         rms_att = math.nan
 
@@ -526,10 +543,8 @@ def save_figures(flights: Sequence[FlightResult], out_dir: Path, tag: str) -> li
     if with_att:
         fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
         for f in with_att:
-            att = f.window(f.record.attitude)
-            att_d = np.asarray(f.record.attitude_target, float)
-            idx = np.clip(np.searchsorted(att_d[:, 0], att[:, 0], side="right") - 1, 0, len(att_d) - 1)
-            e = np.degrees((att[:, 1:4] - att_d[idx, 1:4] + np.pi) % (2 * np.pi) - np.pi)
+            att, att_d = paired_attitude(f.window(f.record.attitude), np.asarray(f.record.attitude_target, float))
+            e = np.degrees((att[:, 1:4] - att_d[:, 1:4] + np.pi) % (2 * np.pi) - np.pi)
             t = (att[:, 0] - f.window_ms[0]) * 1e-3
             for i, name in enumerate(("φ", "θ", "ψ")):
                 axs[i].plot(t, e[:, i], color=COLORS.get(f.controller), lw=0.9,

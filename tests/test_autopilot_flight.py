@@ -301,3 +301,42 @@ def test_return_climbs_flies_home_and_lands():
     assert s.run_until(watch, 120.0), "returned, landed and disarmed"
     assert top[0] == pytest.approx(-s.store["RTL_RETURN_ALT"], abs=0.01), "climbed to RTL_RETURN_ALT first"
     assert np.allclose(s.p, [0.0, 0.0, 0.0], atol=0.05)
+
+
+class PidStandIn(StandIn):
+    """A PID-like controller: the rate reference is ``omega_ref_rad_s``; it asks for more than T_max."""
+
+    def __init__(self, kind, gains, dt_s):
+        from autopilot.control.nominal import NominalModel
+
+        super().__init__(kind, gains, dt_s)
+        self.nominal = NominalModel()
+
+    def internals(self):
+        return {"euler_d_rad": np.array([0.0, 0.1, 0.2]), "omega_ref_rad_s": np.array([0.3, 0.0, 0.0]),
+                "thrust_n": 2.0 * self.nominal.thrust_max_n}
+
+
+def test_attitude_setpoint_and_nav_target_only_while_flying():
+    s = Sim()
+    s.f.controller_factory = PidStandIn
+    s.f.build_controller()
+    s.step(2)
+    assert s.f.attitude_setpoint() is None and s.f.nav_target() is None, "on the ground: nothing to report"
+    s.f.takeoff(s.t, Origin().alt_amsl_m + 3.0)
+    s.f.arm(s.t)
+    s.step(50)
+    sp = s.f.attitude_setpoint()
+    assert np.allclose(sp.euler_d_rad, [0.0, 0.1, 0.2]) and np.allclose(sp.omega_c_rad_s, [0.3, 0.0, 0.0])
+    assert sp.thrust_01 == 1.0, "clipped to 0..1"
+    assert s.f.attitude_setpoint() is sp, "computed once per control step"
+    nav = s.f.nav_target()
+    assert np.allclose(nav.target_ned_m, [0.0, 0.0, -3.0]) and np.allclose(nav.start_ned_m, [0.0, 0.0, 0.0])
+    assert np.allclose(nav.ref_ned_m, s.f.ref.p_ned_m)
+    # a StandIn without internals (e.g. a test double) reports no setpoint rather than failing
+    s2 = Sim()
+    s2.step(2)
+    s2.f.takeoff(s2.t, Origin().alt_amsl_m + 3.0)
+    s2.f.arm(s2.t)
+    s2.step(10)
+    assert s2.f.active and s2.f.attitude_setpoint() is None

@@ -293,3 +293,169 @@ def test_offboard_position_target_decoding():
     assert isinstance(decode_position_target(_target(2552, frame=M.MAV_FRAME_BODY_NED), 1.0), str)
     assert isinstance(decode_position_target(_target(3135), 1.0), str)  # acceleration only: not flown
     assert isinstance(decode_position_target(_target(2552, x=math.nan), 1.0), str)
+
+
+# --- telemetry builders on a flying Flight (no processes) -------------------------------------------------
+
+
+class _Ctl:
+    """The Controller interface with the internals the telemetry reads (a fixed attitude setpoint)."""
+
+    EULER_D = (0.1, -0.2, 0.3)
+    OMEGA_C = (0.01, -0.02, 0.03)
+
+    def __init__(self, kind, gains, dt_s):
+        from autopilot.control.nominal import NominalModel
+
+        self.kind, self.nominal = kind, NominalModel()
+
+    def reset(self, meas=None, ref=None, rotor_rad_s=None):
+        pass
+
+    def step(self, meas, ref):
+        from autopilot.control.types import Command
+
+        return Command(np.full(4, 0.45), 8.3, np.zeros(3), np.array(self.EULER_D))
+
+    def set_params(self, params):
+        pass
+
+    def internals(self):
+        return {
+            "euler_d_rad": np.array(self.EULER_D),
+            "omega_c_rad_s": np.array(self.OMEGA_C),
+            "thrust_n": 0.4 * self.nominal.thrust_max_n,
+        }
+
+
+class _V:
+    """The runtime vehicle as the stream builders see it (autopilot.runtime.Vehicle, duck-typed)."""
+
+    def __init__(self, flight):
+        self.flight, self.sysid, self.load = flight, 1, 0.0
+        self.sim_time_usec, self.sim_time_s, self.odometry, self.gps = 0, 0.0, None, None
+
+    def gps_ok(self):
+        return True
+
+    def bad_packets(self):
+        return 7
+
+
+def _flying_vehicle() -> _V:
+    """A Flight whose kinematic vehicle sits exactly on its reference, climbing from the ground."""
+    from autopilot.control.types import measurement
+    from autopilot.flight import Flight
+    from autopilot.mission.plan import Plans
+    from quadsil_common.geo import Origin
+
+    store = ParamStore(default_table())
+    f = Flight(store, 0.004, Origin(), Plans(), controller_factory=_Ctl)
+    f.commander.set_sim_link(True)
+    v = _V(f)
+    p = np.zeros(3)
+    for k in range(400):
+        t = k * 0.004
+        v.sim_time_usec, v.sim_time_s = k * 4000, t
+        f.step(t, measurement(p, np.zeros(3), np.zeros(3), np.zeros(3)), wall_s=t)
+        if k == 2:
+            assert f.takeoff(t).ok and f.arm(t).ok
+        if f.active:
+            p = np.array(f.ref.p_ned_m)
+    assert f.active
+    return v
+
+
+def test_attitude_target_is_the_attitude_setpoint_of_the_control_step():
+    from autopilot.state_source import euler_from_quat_wxyz
+
+    v = _flying_vehicle()
+    m = streams.attitude_target(v)
+    assert m.time_boot_ms == v.sim_time_usec // 1000 == streams.attitude(v).time_boot_ms
+    assert m.type_mask == 0
+    assert math.isclose(sum(c * c for c in m.q), 1.0, rel_tol=1e-12)
+    assert np.allclose(euler_from_quat_wxyz(*m.q), _Ctl.EULER_D, atol=1e-12)
+    assert np.allclose([m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate], _Ctl.OMEGA_C)
+    assert m.thrust == pytest.approx(0.4)
+    v.flight.disarm(v.sim_time_s, force=True)
+    assert streams.attitude_target(v) is None, "no setpoint while the controller does not fly"
+
+
+def test_quaternion_from_euler_is_zyx():
+    from autopilot.state_source import euler_from_quat_wxyz
+
+    for e in [(0.0, 0.0, 0.0), (0.3, -0.4, 2.9), (-1.0, 0.5, -3.1)]:
+        assert np.allclose(euler_from_quat_wxyz(*streams.quaternion_from_euler(*e)), e, atol=1e-12)
+
+
+def test_sys_status_geofence_is_stored_not_enforced_and_never_unhealthy():
+    from autopilot.mission.plan import FENCE, MissionItem
+
+    v = _flying_vehicle()
+    fence = M.MAV_SYS_STATUS_GEOFENCE
+    s = streams.sys_status(v)
+    assert not s.onboard_control_sensors_present & fence and not s.onboard_control_sensors_enabled & fence
+    assert s.onboard_control_sensors_health & fence, "MAVProxy says 'fence breach' when health is clear"
+    assert s.errors_comm == 7
+    circle = MissionItem(0, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, param1=50.0,
+                         x=473977420, y=85455940, mission_type=FENCE)
+    v.flight.plans.replace(FENCE, [circle])
+    s = streams.sys_status(v)
+    assert s.onboard_control_sensors_present & fence and not s.onboard_control_sensors_enabled & fence
+    assert s.onboard_control_sensors_health & fence
+    v.flight.terminate(v.sim_time_s)
+    assert not streams.sys_status(v).onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+
+
+def test_altitude_estimator_status_and_nav_controller_output():
+    v = _flying_vehicle()
+    f = v.flight
+    z = float(f.meas.p_ned_m[2])
+    a = streams.altitude(v)
+    assert a.altitude_amsl == pytest.approx(f.origin.alt_amsl_m - z)
+    assert a.altitude_relative == pytest.approx(-z) and a.altitude_local == pytest.approx(-z) and z < -0.5
+    assert math.isnan(a.altitude_terrain) and math.isnan(a.bottom_clearance)
+    e = streams.estimator_status(v)
+    assert e.flags == streams.ESTIMATOR_FLAGS and e.flags & M.ESTIMATOR_POS_HORIZ_ABS
+    f.commander.set_sim_link(False)
+    assert streams.estimator_status(v).flags == 0, "a stale state is not a valid estimate"
+    f.commander.set_sim_link(True)
+    n = streams.nav_controller_output(v)
+    assert (n.nav_roll, n.nav_pitch) == pytest.approx(tuple(math.degrees(x) for x in _Ctl.EULER_D[:2]))
+    assert n.wp_dist == 0, "the takeoff leg is vertical"
+    assert n.alt_error == pytest.approx(0.004, abs=1e-6), "one step behind the 1 m/s climb"
+    # a reposition leg 10 m east: bearing 90 deg; the vehicle 1 m north of the line is 1 m left of it
+    assert f.reposition(v.sim_time_s, (0.0, 10.0, z)).ok
+    f.meas = f.meas._replace(p_ned_m=np.array([1.0, 0.0, z]))
+    n = streams.nav_controller_output(v)
+    assert n.target_bearing == 96 and n.wp_dist == 10  # atan2(10, -1): from 1 m north of the start
+    assert n.xtrack_error == pytest.approx(-1.0)
+    pt = streams.position_target_global_int(v)
+    from quadsil_common.geo import geodetic_to_ned
+
+    ned = geodetic_to_ned(f.origin, pt.lat_int * 1e-7, pt.lon_int * 1e-7, pt.alt)
+    assert np.allclose(ned, f.ref.p_ned_m, atol=0.02) and pt.coordinate_frame == M.MAV_FRAME_GLOBAL_INT
+    f.disarm(v.sim_time_s, force=True)
+    assert streams.nav_controller_output(v) is None
+
+
+def test_same_rate_streams_fire_in_the_same_control_step():
+    """ATTITUDE and ATTITUDE_TARGET requested at 25 Hz at different moments still share time_boot_ms."""
+    s = streams.StreamScheduler(streams.NORMAL_RATES_HZ, 0.004)
+    sent: dict[int, list[int]] = {M.MAVLINK_MSG_ID_ATTITUDE: [], M.MAVLINK_MSG_ID_ATTITUDE_TARGET: []}
+    t = 0.0
+    for k in range(1000):
+        if k == 3:
+            s.set_interval_us(M.MAVLINK_MSG_ID_ATTITUDE, 40000)
+        if k == 17:
+            s.set_interval_us(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, 40000)
+        for mid in s.due(t):
+            if mid in sent:
+                sent[mid].append(k)
+        t += 0.004  # accumulated like the runtime's stream clock
+    att, att_t = (sent[m] for m in sent)
+    assert att_t[:3] == [0, 17, 30], "the default 2 Hz at start; at once when set; then on the 25 Hz grid"
+    assert att[:3] == [0, 3, 20]
+    periodic = att_t[2:]
+    assert set(periodic) <= set(att), "every periodic ATTITUDE_TARGET has its ATTITUDE"
+    assert len(periodic) == 97 and all(b - a == 10 for a, b in zip(periodic, periodic[1:], strict=False))

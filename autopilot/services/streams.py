@@ -12,8 +12,16 @@ Builders take the runtime's vehicle object ``v`` (duck-typed: ``v.flight``, ``v.
 
 Content notes: positions, attitude and velocities are the ground truth the controller uses (ODOMETRY), global
 coordinates from the shared origin (``quadsil_common.geo``); GPS_RAW_INT is the simulator's raw HIL_GPS;
-SERVO_OUTPUT_RAW is 1000 + 1000·cmd µs per motor; POSITION_TARGET_LOCAL_NED is the controller's P_d and ψ_d;
-SYS_STATUS' ``PREARM_CHECK`` health bit is set when arming would pass (MAVSDK ``is_armable``).
+SERVO_OUTPUT_RAW is 1000 + 1000·cmd µs per motor; POSITION_TARGET_LOCAL_NED is the controller's P_d and ψ_d
+(POSITION_TARGET_GLOBAL_INT the same, geodetic);
+ATTITUDE_TARGET the attitude loop's Θ_d, Ω_c and normalised thrust (only while the controller flies);
+NAV_CONTROLLER_OUTPUT the navigator's leg (only while flying); ALTITUDE and ESTIMATOR_STATUS the ground-truth
+state; SYS_STATUS' ``PREARM_CHECK`` health bit is set when arming would pass (MAVSDK ``is_armable``), its
+``GEOFENCE`` bits say "stored, not enforced" (:func:`sys_status`).
+
+Defaults beyond the table above follow PX4 ``Mavlink::configure_streams_to_default``: ATTITUDE_TARGET 2 / 10
+Hz, ALTITUDE 1 / 10 Hz, ESTIMATOR_STATUS 0.5 / 1 Hz, NAV_CONTROLLER_OUTPUT 1 / 10 Hz, POSITION_TARGET_GLOBAL_INT
+1 / 10 Hz, GPS_GLOBAL_ORIGIN 0.1 / 1 Hz (GCS / API link).
 """
 
 from __future__ import annotations
@@ -44,9 +52,15 @@ NORMAL_RATES_HZ: dict[int, float] = {  # PX4 MAVLINK_MODE_NORMAL (GCS link, 1455
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 1.5,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT: 1.0,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 2.0,
+    M.MAVLINK_MSG_ID_ALTITUDE: 1.0,
+    M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 0.5,
+    M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: 1.0,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.1,
 }
 ONBOARD_RATES_HZ: dict[
     int, float
@@ -63,9 +77,15 @@ ONBOARD_RATES_HZ: dict[
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     M.MAVLINK_MSG_ID_VFR_HUD: 10.0,
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10.0,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT: 10.0,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    M.MAVLINK_MSG_ID_ALTITUDE: 10.0,
+    M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: 10.0,
+    M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 1.0,
 }
 LINK_DEFAULTS = {"normal": NORMAL_RATES_HZ, "onboard": ONBOARD_RATES_HZ}
 
@@ -95,12 +115,22 @@ _SIM_SENSORS = (
 
 
 class StreamScheduler:
-    """Per-link message intervals on the stream clock (seconds); ``due(t)`` returns the ids to send now."""
+    """Per-link message intervals on the stream clock (seconds); ``due(t)`` returns the ids to send now.
+
+    Due times lie on each stream's own grid, the multiples of its period on the stream clock, so streams at
+    the same rate go out in the same control step: ATTITUDE with ATTITUDE_TARGET and LOCAL_POSITION_NED with
+    POSITION_TARGET_LOCAL_NED carry the same ``time_boot_ms`` and a GCS pairs them exactly. A stream whose
+    interval was just set is sent at once, then on its grid from at least one period later (two messages are
+    never closer than the interval); a stream clock that jumps ahead (stalled simulator) gives one message,
+    not a burst; time going back re-arms every stream.
+    """
+
+    _TOL = 1e-6  # in periods: float rounding of the accumulated stream clock
 
     def __init__(self, defaults_hz: dict[int, float], min_interval_s: float = 0.0):
         self.defaults_s = {mid: 1.0 / hz for mid, hz in defaults_hz.items() if hz > 0}
         self.interval_s: dict[int, float] = dict(self.defaults_s)
-        self.next_due: dict[int, float] = {}
+        self._next_k: dict[int, int] = {}  # index of the next due time on the stream's grid
         self.min_interval_s = min_interval_s
 
     def set_interval_us(self, msg_id: int, interval_us: float) -> str | None:
@@ -123,7 +153,7 @@ class StreamScheduler:
             self.interval_s[msg_id] = s
         else:
             return f"interval {interval_us:g} us invalid"
-        self.next_due.pop(msg_id, None)
+        self._next_k.pop(msg_id, None)
         return None
 
     def interval_us(self, msg_id: int) -> int:
@@ -135,13 +165,14 @@ class StreamScheduler:
     def due(self, t_s: float) -> list[int]:
         out = []
         for mid, period in self.interval_s.items():
-            nxt = self.next_due.get(mid)
-            if nxt is None or t_s >= nxt - 1e-9 or t_s < nxt - 2 * period:  # (time went backwards: re-arm)
+            x = t_s / period  # stream time in periods
+            k = self._next_k.get(mid)
+            if k is None or x < k - 2:  # new, re-armed, or time went back: now, then a full period or more
                 out.append(mid)
-                nxt = t_s + period if nxt is None or t_s < nxt - 2 * period else nxt + period
-                if nxt <= t_s:
-                    nxt = t_s + period  # fell behind: no burst
-                self.next_due[mid] = nxt
+                self._next_k[mid] = math.ceil(x + 1.0 - self._TOL)
+            elif x >= k - self._TOL:  # due: the next grid point after now (no burst after a stall)
+                out.append(mid)
+                self._next_k[mid] = math.floor(x + self._TOL) + 1
         return out
 
 
@@ -158,9 +189,21 @@ def _meas(v):
 
 
 def sys_status(v):
-    c = v.flight.commander
+    """SYS_STATUS. Sensors and controllers are present and enabled; health follows the simulator link, the
+    state, GPS, pre-arm checks, battery failsafes and flight termination (motor outputs).
+
+    Geofence: present while a fence plan is stored (it can be uploaded and downloaded), never *enabled*
+    (quadsil does not enforce fences), health always set (no breach is ever detected). MAVProxy's fence
+    module then says "fence present" after an upload instead of "fence breach" at connect, and QGC, which
+    reports sensors that are enabled but unhealthy, stays quiet.
+    """
+    f = v.flight
+    c = f.commander
     b = c.battery.state
-    health = SENSORS
+    present = SENSORS
+    health = SENSORS | M.MAV_SYS_STATUS_GEOFENCE
+    if len(f.plans.fence) > 0:
+        present |= M.MAV_SYS_STATUS_GEOFENCE
     if not (c.sim_alive and c.state_valid):
         health &= ~_SIM_SENSORS
     if not v.gps_ok():
@@ -169,9 +212,11 @@ def sys_status(v):
         health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
     if c.failsafes and any(f.name.startswith("BATTERY") for f in c.failsafes):
         health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+    if c.terminated:
+        health &= ~M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     volt = int(b.voltage_v * 1000) if math.isfinite(b.voltage_v) else UINT16_MAX
     return M.MAVLink_sys_status_message(
-        onboard_control_sensors_present=SENSORS,
+        onboard_control_sensors_present=present,
         onboard_control_sensors_enabled=SENSORS,
         onboard_control_sensors_health=health,
         load=int(min(v.load, 1.0) * 1000),
@@ -249,6 +294,40 @@ def attitude_quaternion(v):
         pitchspeed=w[1],
         yawspeed=w[2],
         repr_offset_q=[0.0] * 4,
+    )
+
+
+def quaternion_from_euler(phi: float, theta: float, psi: float) -> list[float]:
+    """Unit quaternion (w, x, y, z) of ZYX Euler angles, body FRD → NED (the rotation R of Eq. 3)."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+
+
+def attitude_target(v):
+    """ATTITUDE_TARGET: q of Θ_d, body rates Ω_c, thrust T/T_max — every field valid (type_mask 0), as PX4.
+
+    Only while the controller flies (PX4 sends it when an attitude setpoint is published); same
+    ``time_boot_ms`` as the ATTITUDE of the same control step.
+    """
+    sp = v.flight.attitude_setpoint()
+    if sp is None:
+        return None
+    e, w = sp.euler_d_rad, sp.omega_c_rad_s
+    return M.MAVLink_attitude_target_message(
+        time_boot_ms=_boot_ms(v),
+        type_mask=0,
+        q=quaternion_from_euler(float(e[0]), float(e[1]), float(e[2])),
+        body_roll_rate=float(w[0]),
+        body_pitch_rate=float(w[1]),
+        body_yaw_rate=float(w[2]),
+        thrust=float(sp.thrust_01),
     )
 
 
@@ -350,6 +429,31 @@ def position_target_local_ned(v):
     )
 
 
+def position_target_global_int(v):
+    """The same setpoint as POSITION_TARGET_LOCAL_NED, geodetic: lat/lon degE7, altitude AMSL."""
+    f = v.flight
+    if f.meas is None:
+        return None
+    p, yaw = (f.ref.p_ned_m, f.ref.psi_rad) if f.active else (f.here(), f.yaw_here())
+    lat, lon, alt = f.ned_to_global(p)
+    return M.MAVLink_position_target_global_int_message(
+        time_boot_ms=_boot_ms(v),
+        coordinate_frame=M.MAV_FRAME_GLOBAL_INT,
+        type_mask=POSITION_TARGET_MASK,
+        lat_int=int(round(lat * 1e7)),
+        lon_int=int(round(lon * 1e7)),
+        alt=alt,
+        vx=0.0,
+        vy=0.0,
+        vz=0.0,
+        afx=0.0,
+        afy=0.0,
+        afz=0.0,
+        yaw=yaw,
+        yaw_rate=0.0,
+    )
+
+
 def battery_status(v):
     c = v.flight.commander
     b = c.battery.state
@@ -424,6 +528,90 @@ def extended_sys_state(v):
     )
 
 
+def altitude(v):
+    """ALTITUDE (PX4 1 Hz): AMSL, local (up from the origin), above home; no terrain or range sensor (NaN)."""
+    m = _meas(v)
+    if m is None:
+        return None
+    f = v.flight
+    z = float(m.p_ned_m[2])
+    amsl = f.origin.alt_amsl_m - z
+    return M.MAVLink_altitude_message(
+        time_usec=v.sim_time_usec,
+        altitude_monotonic=amsl,
+        altitude_amsl=amsl,
+        altitude_local=-z,
+        altitude_relative=float(f.home_ned[2]) - z,
+        altitude_terrain=math.nan,
+        bottom_clearance=math.nan,
+    )
+
+
+ESTIMATOR_FLAGS = (
+    M.ESTIMATOR_ATTITUDE
+    | M.ESTIMATOR_VELOCITY_HORIZ
+    | M.ESTIMATOR_VELOCITY_VERT
+    | M.ESTIMATOR_POS_HORIZ_REL
+    | M.ESTIMATOR_POS_HORIZ_ABS
+    | M.ESTIMATOR_POS_VERT_ABS
+    | M.ESTIMATOR_PRED_POS_HORIZ_REL
+    | M.ESTIMATOR_PRED_POS_HORIZ_ABS
+)
+
+
+def estimator_status(v):
+    """ESTIMATOR_STATUS (QGC's EKF indicator). The state source is the simulator's ground truth (ODOMETRY):
+    every output valid while it is fresh (flags 0 otherwise), innovation ratios and accuracies 0."""
+    c = v.flight.commander
+    valid = c.sim_alive and c.state_valid and v.flight.meas is not None
+    return M.MAVLink_estimator_status_message(
+        time_usec=v.sim_time_usec,
+        flags=ESTIMATOR_FLAGS if valid else 0,
+        vel_ratio=0.0,
+        pos_horiz_ratio=0.0,
+        pos_vert_ratio=0.0,
+        mag_ratio=0.0,
+        hagl_ratio=0.0,
+        tas_ratio=0.0,
+        pos_horiz_accuracy=0.0,
+        pos_vert_accuracy=0.0,
+    )
+
+
+def _bearing_deg(dn: float, de: float) -> float:
+    return math.degrees(math.atan2(de, dn))
+
+
+def nav_controller_output(v):
+    """NAV_CONTROLLER_OUTPUT while the controller flies: desired roll/pitch (Θ_d) and heading (ψ_d), bearing
+    and horizontal distance to the end of the current leg, altitude error (reference − vehicle, up), and
+    the cross-track distance from the leg's line; no airspeed (0)."""
+    f = v.flight
+    nav, m = f.nav_target(), _meas(v)
+    if nav is None or m is None:
+        return None
+    sp = f.attitude_setpoint()
+    roll_d, pitch_d = (math.degrees(sp.euler_d_rad[0]), math.degrees(sp.euler_d_rad[1])) if sp else (0.0, 0.0)
+    p = m.p_ned_m
+    dn, de = float(nav.target_ned_m[0] - p[0]), float(nav.target_ned_m[1] - p[1])
+    xtrack = 0.0
+    if nav.start_ned_m is not None:
+        ln, le = float(nav.target_ned_m[0] - nav.start_ned_m[0]), float(nav.target_ned_m[1] - nav.start_ned_m[1])
+        length = math.hypot(ln, le)
+        if length > 1e-3:  # signed distance from the leg's line, positive to its right
+            xtrack = (ln * (p[1] - nav.start_ned_m[1]) - le * (p[0] - nav.start_ned_m[0])) / length
+    return M.MAVLink_nav_controller_output_message(
+        nav_roll=roll_d,
+        nav_pitch=pitch_d,
+        nav_bearing=int(round(math.degrees(math.remainder(nav.psi_rad, 2 * math.pi)))),
+        target_bearing=int(round(_bearing_deg(dn, de))),
+        wp_dist=min(int(round(math.hypot(dn, de))), UINT16_MAX),
+        alt_error=float(p[2] - nav.ref_ned_m[2]),
+        aspd_error=0.0,
+        xtrack_error=float(xtrack),
+    )
+
+
 BUILDERS: dict[int, Callable] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: lambda v: heartbeat(v.flight.commander),
     M.MAVLINK_MSG_ID_SYS_STATUS: sys_status,
@@ -437,10 +625,15 @@ BUILDERS: dict[int, Callable] = {
     M.MAVLINK_MSG_ID_MISSION_CURRENT: mission_current,
     M.MAVLINK_MSG_ID_VFR_HUD: vfr_hud,
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: position_target_local_ned,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT: position_target_global_int,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
     M.MAVLINK_MSG_ID_HOME_POSITION: home_position,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: extended_sys_state,
     M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: gps_global_origin,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: attitude_target,
+    M.MAVLINK_MSG_ID_ALTITUDE: altitude,
+    M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: estimator_status,
+    M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: nav_controller_output,
 }
 
 # Only on request (REQUEST_MESSAGE), never streamed
