@@ -302,6 +302,21 @@ def test_attitude_error_against_attitude_target():
     assert m.rms_att_err_deg == pytest.approx(math.sqrt(9 + 16 + 4), rel=1e-6)
 
 
+def test_attitude_pairs_by_time_boot_ms_when_the_vehicle_aligns_its_streams():
+    """Targets of the same control step are paired exactly; attitude samples between targets are not used
+    (a zero-order hold would compare them with a stale Θ_d)."""
+    att = np.array([(t, math.radians(1.0 if t % 40 == 0 else 30.0), 0.0, 0.0) for t in range(0, 2001, 20)])
+    att_d = np.array([(t, 0.0, 0.0, 0.0) for t in range(0, 2001, 40)])
+    a, d = fly_rectangle.paired_attitude(att, att_d)
+    assert np.array_equal(a[:, 0], d[:, 0]) and len(a) == len(att_d)
+    rec = FlightRecord(sysid=1)
+    rec.position = [(t, 0.0, 0.0, -1.0) for t in range(0, 2001, 40)]
+    rec.target = [(t, 0.0, 0.0, -1.0, 0.0) for t in range(0, 2001, 40)]
+    rec.attitude, rec.attitude_target = [tuple(r) for r in att], [tuple(r) for r in att_d]
+    m, att_ok, _ = compute_metrics(rec, (0, 2000))
+    assert att_ok and m.rms_att_err_deg == pytest.approx(1.0, rel=1e-9)
+
+
 @pytest.mark.parametrize("euler", [(0.1, -0.2, 0.3), (-0.5, 0.4, -3.0), (0.0, 0.0, 0.0)])
 def test_euler_from_quaternion_inverts_zyx(euler):
     r, p, y = euler
