@@ -135,6 +135,9 @@ def test_unknown_command_and_foreign_target(gcs):
 
 
 def test_retransmitted_arm_two_acks_one_arming(gcs):
+    # never auto-disarm here: at --speed 0 the 10 s of COM_DISARM_PRFLT pass in well under a second of wall time
+    gcs.mav.param_set_send(1, 1, b"COM_DISARM_PRFLT", 0.0, M.MAV_PARAM_TYPE_REAL32)
+    assert gcs.wait("PARAM_VALUE", lambda m: m.param_id == "COM_DISARM_PRFLT", 3.0).param_value == 0.0
     gcs.call(M.MAV_CMD_NAV_LOITER_UNLIM)
     gcs.statustexts.clear()
     gcs.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)

@@ -535,8 +535,9 @@ def test_recording_reproduces_the_metrics_fly_printed(flight_a, tmp_path):
     assert m.samples == pytest.approx(2 * fly_m.samples, abs=5)  # 50 Hz against 25 Hz
     assert m.rms_pos_err_m == pytest.approx(fly_m.rms_pos_err_m, rel=0.03, abs=0.003)
     assert m.max_pos_err_m == pytest.approx(fly_m.max_pos_err_m, rel=0.05, abs=0.005)
+    # attitude error: ATTITUDE vs ATTITUDE_TARGET over MAVLink, Θ vs Θ_d in the recording
+    assert m.rms_att_err_deg == pytest.approx(fly_m.rms_att_err_deg, rel=0.05, abs=0.1)
     # what MAVLink cannot carry, the recording has
-    assert math.isnan(fly_m.rms_att_err_deg) and math.isfinite(m.rms_att_err_deg)
     assert math.isnan(fly_m.rms_torque_nm) and 0.0 < m.rms_torque_nm < 1.0
     assert len(result.figures) == 5 and all(p.stat().st_size > 10_000 for p in result.figures)
     print(f"\nfly: {fly_m}\nrecording: {m}")
