@@ -17,6 +17,11 @@ and calls :meth:`HilLink.answer`. Rules:
   newest ODOMETRY seen (:attr:`HilLink.stale_states`), so a lost datagram never stalls the pair;
 - time going backwards by more than the answer cache (a restarted simulator) is reported by
   :attr:`SensorFrame.restarted`.
+
+Hot path: the simulator's datagrams (the four HIL messages, one a datagram or a whole set in one) are decoded
+by :class:`~quadsil_common.fastmav.FrameDecoder` (precompiled structs, CRC checked, the same pymavlink message
+objects, ~2–4 µs a message instead of 10–16 µs); anything else goes through pymavlink. The answer is packed
+by a :class:`~quadsil_common.fastmav.FramePacker`, byte-identical to pymavlink's encoder.
 """
 
 from __future__ import annotations
@@ -28,12 +33,31 @@ from collections import OrderedDict
 from dataclasses import dataclass
 
 from autopilot.links import RECV_BYTES, Addr, decode_datagram
+from quadsil_common.fastmav import FrameDecoder, FramePacker, LazyFrame
 from quadsil_common.mav import mavlink, new_codec
 
 HEARTBEAT_PERIOD_S = 1.0
 ODOMETRY_WAIT_S = 0.05
 ANSWER_CACHE = 32
 N_CONTROLS = 16
+_UNUSED_CONTROLS = (0.0,) * (N_CONTROLS - 4)
+_LOCKSTEP = mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+_MODE_DISARMED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+_MODE_ARMED = _MODE_DISARMED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+_MSG_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
+_MSG_ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
+_MSG_HIL_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
+_MSG_HIL_STATE_QUATERNION = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+HIL_FROM_SIMULATOR = (  # what the simulator sends: decoded on the fast path
+    mavlink.MAVLink_hil_sensor_message,
+    mavlink.MAVLink_hil_gps_message,
+    mavlink.MAVLink_hil_state_quaternion_message,
+    mavlink.MAVLink_odometry_message,
+)
+HIL_NOT_FOR_CONTROL = (  # CRC-checked at once, built when first read (after the answer has gone out)
+    mavlink.MAVLink_hil_gps_message,
+    mavlink.MAVLink_hil_state_quaternion_message,
+)
 
 
 @dataclass
@@ -55,6 +79,8 @@ class HilLink:
         self.clock = clock
         self.codec = new_codec(sysid, compid)
         self.parser = new_codec(sysid, compid)
+        self._fast_rx = FrameDecoder(HIL_FROM_SIMULATOR, lazy=HIL_NOT_FOR_CONTROL)
+        self._p_actuators = FramePacker(mavlink.MAVLink_hil_actuator_controls_message, self.codec)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((sim_addr[0], 0))
@@ -65,8 +91,8 @@ class HilLink:
         self.pending_since_s = 0.0
         self.odometry: dict[int, object] = {}  # time_usec -> ODOMETRY (a few)
         self.latest_odometry = None
-        self.latest_gps = None
-        self.latest_state_q = None
+        self._latest_gps = None  # a message, or a LazyFrame until read
+        self._latest_state_q = None
         self.last_sensor_wall_s: float | None = None
         self.last_heartbeat_wall_s = -1e9
         self.bad_packets = 0
@@ -79,6 +105,30 @@ class HilLink:
 
     def fileno(self) -> int:
         return self.sock.fileno()
+
+    @property
+    def latest_gps(self):
+        """The newest HIL_GPS (None before the first)."""
+        g = self._latest_gps
+        if type(g) is LazyFrame:
+            g = self._latest_gps = g.message()
+        return g
+
+    @latest_gps.setter
+    def latest_gps(self, msg) -> None:
+        self._latest_gps = msg
+
+    @property
+    def latest_state_q(self):
+        """The newest HIL_STATE_QUATERNION (None before the first)."""
+        q = self._latest_state_q
+        if type(q) is LazyFrame:
+            q = self._latest_state_q = q.message()
+        return q
+
+    @latest_state_q.setter
+    def latest_state_q(self, msg) -> None:
+        self._latest_state_q = msg
 
     def close(self) -> None:
         self.sock.close()
@@ -112,24 +162,22 @@ class HilLink:
 
     def answer(self, time_usec: int, motor_cmd, armed: bool) -> None:
         """The one HIL_ACTUATOR_CONTROLS for HIL_SENSOR(time_usec): controls[0..3] = motors, LOCKSTEP flag."""
-        controls = [0.0] * N_CONTROLS
-        for i, c in enumerate(motor_cmd[:4]):
-            controls[i] = float(c)
-        mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        c0, c1, c2, c3 = (float(c) for c in motor_cmd[:4])
+        # Wire order of HIL_ACTUATOR_CONTROLS: time_usec, flags, controls[16], mode.
+        buf = self._p_actuators.pack(
+            time_usec, _LOCKSTEP, c0, c1, c2, c3, *_UNUSED_CONTROLS, _MODE_ARMED if armed else _MODE_DISARMED
         )
-        msg = self.codec.hil_actuator_controls_encode(
-            time_usec, controls, mode, mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
-        )
-        buf = self._send(msg)
+        self._sendto(buf)
         self.answers[time_usec] = buf
         while len(self.answers) > ANSWER_CACHE:
             self.answers.popitem(last=False)
         self.last_answered_usec = max(self.last_answered_usec, time_usec)
         if self.pending is not None and self.pending.time_usec == time_usec:
             self.pending = None
-        for t in [t for t in self.odometry if t <= time_usec]:
-            del self.odometry[t]
+        odometry = self.odometry
+        if odometry:
+            for t in [t for t in odometry if t <= time_usec]:
+                del odometry[t]
 
     # --- receive --------------------------------------------------------------------------------------------
     def receive(self, max_datagrams: int = 512) -> None:
@@ -143,18 +191,20 @@ class HilLink:
                 if e.errno != errno.ECONNREFUSED:
                     self.send_errors += 1
                 continue
-            msgs, bad = decode_datagram(self.parser, data)
-            self.bad_packets += bad
+            msgs = self._fast_rx.decode(data)
+            if msgs is None:  # not (only) the simulator's HIL messages: pymavlink, and count bad frames
+                msgs, bad = decode_datagram(self.parser, data)
+                self.bad_packets += bad
             for m in msgs:
                 self._handle(m)
 
     def _handle(self, m) -> None:
         mid = m.get_msgId()
-        if mid == mavlink.MAVLINK_MSG_ID_HIL_SENSOR:
+        if mid == _MSG_HIL_SENSOR:
             if getattr(m, "id", 0) != 0:
                 return  # secondary IMU instances do not clock the loop (PX4: id 0 only)
             self.sensors_received += 1
-            self.last_sensor_wall_s = self.clock()
+            now = self.last_sensor_wall_s = self.clock()
             t = int(m.time_usec)
             cached = self.answers.get(t)
             if cached is not None:
@@ -166,18 +216,18 @@ class HilLink:
                     return  # a resend of what is already pending
                 self.skipped += 1
             self.pending = m
-            self.pending_since_s = self.clock()
-        elif mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+            self.pending_since_s = now
+        elif mid == _MSG_ODOMETRY:
             t = int(m.time_usec)
             self.latest_odometry = m
             if t > self.last_answered_usec or t not in self.answers:
                 self.odometry[t] = m
                 if len(self.odometry) > 8:
                     del self.odometry[min(self.odometry)]
-        elif mid == mavlink.MAVLINK_MSG_ID_HIL_GPS:
-            self.latest_gps = m
-        elif mid == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-            self.latest_state_q = m
+        elif mid == _MSG_HIL_GPS:
+            self._latest_gps = m
+        elif mid == _MSG_HIL_STATE_QUATERNION:
+            self._latest_state_q = m
 
     def poll(self) -> SensorFrame | None:
         """The frame to run the next control step on, if it is complete (or its ODOMETRY is overdue)."""

@@ -17,6 +17,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+from quadsil_common.fastmav import pack_message
 from quadsil_common.mav import mavlink, new_codec
 from quadsil_common.ports import LOCALHOST
 
@@ -80,6 +81,7 @@ class UdpLink:
         self.parser = new_codec(sysid, compid)
         self.remotes = list(remotes)
         self.peers: dict[Addr, Peer] = {}
+        self._destinations: list[Addr] | None = None  # cache of destinations(); None after a peer change
         self.bad_packets = 0
         self.send_errors = 0
         self.rx_packets = 0
@@ -133,28 +135,37 @@ class UdpLink:
                 oldest = min(self.peers.values(), key=lambda q: q.last_seen_s)
                 del self.peers[oldest.addr]
             p = self.peers[addr] = Peer(addr, now)
+            self._destinations = None
         p.last_seen_s, p.sysid, p.compid = now, sysid, compid
 
     def expire_peers(self) -> None:
         now = self.clock()
         for addr in [a for a, p in self.peers.items() if now - p.last_seen_s > PEER_TIMEOUT_S]:
             del self.peers[addr]
+            self._destinations = None
 
     # --- send -----------------------------------------------------------------------------------------------
     def destinations(self) -> list[Addr]:
-        seen = dict.fromkeys(self.remotes)
-        seen.update(dict.fromkeys(self.peers))
-        return list(seen)
+        """Remotes and learned peers, each once (cached: telemetry asks for it with every message)."""
+        d = self._destinations
+        if d is None or len(d) < len(self.peers):  # (``peers`` may also be edited from outside)
+            seen = dict.fromkeys(self.remotes)
+            seen.update(dict.fromkeys(self.peers))
+            d = self._destinations = list(seen)
+        return d
 
     def pack(self, msg) -> bytes:
-        buf = msg.pack(self.codec)
+        buf = pack_message(msg, self.codec)  # = msg.pack(self.codec), a few µs cheaper
         self.codec.seq = (self.codec.seq + 1) % 256
         return buf
 
     def send(self, msg, to: Addr | None = None) -> None:
         """Send to one address, or to every destination of the link (remotes and learned peers)."""
         buf = self.pack(msg)
-        for addr in [to] if to is not None else self.destinations():
+        if to is not None:
+            self._sendto(buf, to)
+            return
+        for addr in self.destinations():
             self._sendto(buf, addr)
 
     def _sendto(self, buf: bytes, addr: Addr) -> None:

@@ -7,10 +7,18 @@ HIL_ACTUATOR_CONTROLS with the same time_usec (lockstep flag, armed bit when arm
 a resent HIL_SENSOR that was already answered gets the same answer again without another control step
 (:mod:`autopilot.hil_link`).
 
-Between control steps, and while the simulator is stalled, a non-blocking ``select`` services every GCS
-socket: commands, parameters, mission transfers. Telemetry streams run on a *stream clock* that follows
+Between control steps, and while the simulator is stalled, a ``select`` on every socket services the GCS
+links: commands, parameters, mission transfers. Telemetry streams run on a *stream clock* that follows
 simulated time (so rates scale with ``--speed``) and the wall clock while the simulator is absent, so
 HEARTBEAT and SYS_STATUS keep flowing; HEARTBEAT is in addition sent at least once per wall-clock second.
+
+Hot path (one exchange per control period; ~10 000 a wall second at 40× real time): ``select`` wakes on the
+simulator's datagram, the HIL link decodes it on its fast path, one control step runs and the answer goes out
+*before* anything else — telemetry streams, GCS input and housekeeping then overlap with the simulator's
+physics. No stream is dropped: the messages due are built in the step (their content is that step's) and
+sent right after, oldest first, pausing whenever the simulator's next set is already there (the control
+step goes first). The process keeps per-phase timings (wait, receive/decode, control, answer, streams, GCS
+links, housekeeping) and prints them as JSON on stderr when it stops (``autopilot: stats {...}``).
 
 Watchdogs (wall clock): no HIL_SENSOR for ``--sim-timeout`` ⇒ "simulator lost" on stderr and as STATUSTEXT,
 and the commander's failsafe; GCS heartbeats per ``COM_DL_LOSS_T`` / ``NAV_DLL_ACT``.
@@ -21,12 +29,14 @@ caught, logged on stderr and, for commands, answered FAILED; the process never e
 
 from __future__ import annotations
 
+import json
 import os
 import select
 import signal
 import sys
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,6 +48,7 @@ from autopilot.commander import SEV_INFO, Mode, denied
 from autopilot.flight import Flight, decode_position_target
 from autopilot.hil_link import HilLink
 from autopilot.links import Addr, UdpLink
+from autopilot.mission import executor as ex
 from autopilot.mission import protocol as mp
 from autopilot.mission.plan import MISSION, Plans
 from autopilot.services import identity, streams
@@ -50,7 +61,19 @@ from quadsil_common.mav import mavlink
 M = mavlink
 COMPID = M.MAV_COMP_ID_AUTOPILOT1
 SELECT_TIMEOUT_S = 0.005
+# While the simulator's sets follow each other within this (wall) time (unpaced lockstep), the loop waits by
+# polling its sockets (yielding the CPU to anything runnable) instead of sleeping in select: on the 2-core VM
+# a control step after a ~60 µs sleep takes ~1.7x as long as after a busy wait, and a sleeping receiver costs
+# the sender a wake-up (simulator.hil.SPIN_S has the figures). A paced (real-time) or absent simulator leaves
+# longer gaps: then it sleeps as before. QUADSIL_SPIN_US sets the budget (0: never poll).
+SPIN_S = float(os.environ.get("QUADSIL_SPIN_US", "500")) * 1e-6
+HOUSEKEEPING_S = 0.001  # wall-clock timers (watchdogs, retransmissions, 1 Hz heartbeat) checked this often
 STATUSTEXT_LEN = 50
+OUTBOX_MAX = 256  # telemetry messages queued behind control steps before they go out regardless
+ARRIVALS = 1 << 16  # ring buffer of control-step arrival times (wall, simulated) for the jitter figures
+_yield = getattr(os, "sched_yield", lambda: None)
+_now = time.perf_counter  # phase timings (the injectable self.clock stays the vehicle's wall clock)
+_ZERO_CMD = np.zeros(4)
 
 
 @dataclass
@@ -96,6 +119,51 @@ class StreamClock:
         self._last_wall = wall_s
 
 
+class _Timing:
+    """Wall-time totals per phase of the loop (perf_counter), reported per control step at exit."""
+
+    PHASES = ("wait", "receive", "control", "answer", "streams", "links", "service")
+
+    def __init__(self) -> None:
+        for k in self.PHASES:
+            setattr(self, k, 0.0)
+        self.steps = 0
+        self.first_control_s: float | None = None
+        self.arrival_wall = np.zeros(ARRIVALS)
+        self.arrival_sim = np.zeros(ARRIVALS)
+
+    def arrival(self, wall_s: float, sim_s: float) -> None:
+        i = self.steps & (ARRIVALS - 1)
+        self.arrival_wall[i] = wall_s
+        self.arrival_sim[i] = sim_s
+
+    def as_dict(self) -> dict:
+        n = max(self.steps, 1)
+        d = {"steps": self.steps, "per_step_us": {k: getattr(self, k) / n * 1e6 for k in self.PHASES}}
+        d["first_control_us"] = None if self.first_control_s is None else self.first_control_s * 1e6
+        d["arrival_jitter_ms"] = self._jitter()
+        return d
+
+    def _jitter(self) -> dict:
+        """|wall period − simulated period / speed| between consecutive control steps (speed = the run's
+        simulated/wall ratio): how evenly the steps arrive, as a GCS sees them."""
+        n = min(self.steps, ARRIVALS)
+        if n < 3:
+            return {}
+        k = self.steps % ARRIVALS if self.steps > ARRIVALS else 0
+        w = np.roll(self.arrival_wall, -k)[:n] if k else self.arrival_wall[:n]
+        s = np.roll(self.arrival_sim, -k)[:n] if k else self.arrival_sim[:n]
+        dw, ds = np.diff(w), np.diff(s)
+        ok = ds > 0  # consecutive steps (not a simulator restart)
+        dw, ds = dw[ok], ds[ok]
+        if dw.size < 2 or dw.sum() <= 0:
+            return {}
+        speed = ds.sum() / dw.sum()
+        e = np.abs(dw - ds / speed) * 1e3
+        p50, p99 = np.quantile(e, (0.5, 0.99))
+        return {"speed": float(speed), "p50": float(p50), "p99": float(p99), "max": float(e.max())}
+
+
 def _log(text: str) -> None:
     print(f"autopilot: {text}", file=sys.stderr, flush=True)
 
@@ -108,6 +176,7 @@ class Vehicle:
         self.clock = clock
         self.sysid, self.compid = cfg.sysid, COMPID
         self.dt_s = 1.0 / cfg.control_rate_hz
+        self.period_usec = round(1e6 / cfg.control_rate_hz)
         self.sim_time_s = 0.0
         self.sim_time_usec = 0  # HIL_SENSOR.time_usec of the latest control step (exact, for time stamps)
         self.stream_clock = StreamClock()
@@ -120,11 +189,14 @@ class Vehicle:
         self._stxt_id = 0
         self._last_hb_wall = -1e9
         self._last_expire = 0.0
+        self._last_housekeeping = -1e9
         self._said_waiting = False
         self._last_home = None
         self._frames = 0
         self._busy_s = 0.0
         self._load_t0 = clock()
+        self.timing = _Timing()
+        self._outbox: deque = deque()  # (link, message) of telemetry streams built but not sent yet
 
         self.params = P.ParamStore(P.default_table())
         self.params.set("MAV_SYS_ID", cfg.sysid, force=True)
@@ -344,8 +416,6 @@ class Vehicle:
                 self.say(M.MAV_SEVERITY_WARNING, e.reason)
 
     def _flight_events(self) -> None:
-        from autopilot.mission import executor as ex
-
         events, self.flight.events = self.flight.events, []
         for e in events:
             if isinstance(e, ex.ItemReached):
@@ -363,6 +433,10 @@ class Vehicle:
 
     # --- control --------------------------------------------------------------------------------------------
     def control_step(self, frame, wall_s: float) -> None:
+        """One control step for ``frame`` and its one answer, then the work that can wait (streams,
+        telemetry): the simulator integrates its physics meanwhile."""
+        tm = self.timing
+        c0 = _now()
         if frame.restarted:
             _log(
                 f"simulator time went back to {frame.time_usec / 1e6:.3f} s: simulator restarted, start over"
@@ -370,7 +444,7 @@ class Vehicle:
             self.hil.reset()
             self.flight = self._new_flight()
             self.stream_clock = StreamClock()
-        t_s = frame.time_usec * 1e-6
+        t_s = self.sim_seconds(frame.time_usec)
         self.sim_time_s = t_s
         self.sim_time_usec = frame.time_usec
         if not self.flight.commander.sim_alive:
@@ -386,7 +460,6 @@ class Vehicle:
                 odo.q,
                 (odo.rollspeed, odo.pitchspeed, odo.yawspeed),
             )
-        self.gps = self.hil.latest_gps or self.gps
         try:
             cmd = self.flight.step(t_s, meas, wall_s)
         except Exception:  # noqa: BLE001 - keep answering the simulator
@@ -394,12 +467,35 @@ class Vehicle:
             _log(f"control step failed at t={t_s:.3f} s:\n{traceback.format_exc()}")
             cmd = self.flight.motor_cmd
         armed = self.flight.commander.armed
+        if not armed:
+            # contracts.md: all zero when disarmed -- also on the step that disarms, where the flight
+            # computed its command (e.g. the idle MOT_SPIN_ARM after touchdown) before the commander disarmed.
+            cmd = _ZERO_CMD
+        c1 = _now()
         self.hil.armed_for_heartbeat = armed
         self.hil.answer(frame.time_usec, cmd, armed)
+        c2 = _now()
         self._frames += 1
+        self.gps = self.hil.latest_gps or self.gps  # for telemetry only: decoded after the answer
         self.stream_clock.on_sim(t_s)
         self._run_streams()
         self._publish_control(t_s)
+        c3 = _now()
+        if tm.first_control_s is None:
+            tm.first_control_s = c1 - c0
+        tm.arrival(c0, t_s)
+        tm.steps += 1
+        tm.control += c1 - c0
+        tm.answer += c2 - c1
+        tm.streams += c3 - c2
+
+    def sim_seconds(self, time_usec: int) -> float:
+        """Simulated seconds of a control step: k·dt for the k-th period (the in-process closed loop's time
+        grid, ``np.arange(n) * dt``, to the last bit — time_usec·1e-6 differs from it by an ulp at 4 steps in
+        10, and such an ulp in P_d(t) can flip the float32 rounding of a motor command), else time_usec·1e-6.
+        """
+        k, rest = divmod(time_usec, self.period_usec)
+        return k * self.dt_s if rest == 0 else time_usec * 1e-6
 
     def _publish_control(self, t_s: float) -> None:
         tel = self.telemetry
@@ -427,10 +523,14 @@ class Vehicle:
             tel.publish("status", f.status())
 
     def _run_streams(self) -> None:
+        """Build the messages due on each link now (their content is this step's) and queue them; the loop
+        sends them (:meth:`_flush_streams`) in order, yielding to the simulator's next set."""
         t = self.stream_clock.t
-        cache: dict[int, object] = {}
+        cache: dict[int, object] | None = None  # one build per message and step, shared by both links
         for link in self.links:
             for mid in self._streams[link.name].due(t):
+                if cache is None:
+                    cache = {}
                 if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
                     self._last_hb_wall = self.clock()
                 if mid not in cache:
@@ -442,10 +542,45 @@ class Vehicle:
                         _log(f"building message {mid} failed:\n{traceback.format_exc()}")
                 msg = cache[mid]
                 if msg is not None:
-                    link.send(msg)
+                    self._outbox.append((link, msg))
+
+    def _flush_streams(self, hil_waiting=None) -> None:
+        """Send the queued telemetry, oldest first; stop early when ``hil_waiting()`` says a HIL datagram
+        is there (the next control step first: at 40x real time a step's telemetry may take longer to send
+        than the simulator takes to integrate a period), the rest goes out after that step."""
+        out = self._outbox
+        while out:
+            if hil_waiting is not None and len(out) < OUTBOX_MAX and hil_waiting():
+                return
+            link, msg = out.popleft()
+            link.send(msg)
 
     # --- housekeeping between control steps -----------------------------------------------------------------
     def service(self, wall_s: float) -> None:
+        """Between control steps: what the last step or message raised (at once), and the wall-clock
+        housekeeping (at most every HOUSEKEEPING_S: at 40x real time the loop turns ~10 000 times a second,
+        and timers of 0.05 s and more need no finer grain)."""
+        if wall_s - self._last_housekeeping >= HOUSEKEEPING_S:
+            self._last_housekeeping = wall_s
+            self._housekeeping(wall_s)
+        c = self.flight.commander
+        home = c.home
+        key = None if home is None else (home.p_ned_m, home.yaw_rad)
+        if key != self._last_home:  # HOME_POSITION at once when home is set or moves (arming, DO_SET_HOME)
+            self._last_home = key
+            msg = streams.home_position(self)
+            if msg is not None:
+                self.broadcast(msg)
+        if c.outbox:
+            for sev, text in c.drain_outbox():
+                self.say(sev, text)
+        if self.flight.events:
+            self._flight_events()
+            for sev, text in c.drain_outbox():  # raised while handling events
+                self.say(sev, text)
+
+    def _housekeeping(self, wall_s: float) -> None:
+        """Watchdogs, heartbeats, retransmissions and expiries on the wall clock."""
         c = self.flight.commander
         self.hil.heartbeat_due()
         alive = self.hil.sim_alive(self.cfg.sim_timeout_s)
@@ -462,23 +597,12 @@ class Vehicle:
         self.stream_clock.on_wall(wall_s, alive)
         if not alive:
             self._run_streams()
+            self._flush_streams()
         if wall_s - self._last_hb_wall >= 1.0:
             self._last_hb_wall = wall_s
             self.broadcast(identity.heartbeat(c))
         self.param_service.tick(wall_s)
         self._mission_events(self.mission_server.tick(wall_s))
-        home = c.home
-        key = None if home is None else (home.p_ned_m, home.yaw_rad)
-        if key != self._last_home:  # HOME_POSITION at once when home is set or moves (arming, DO_SET_HOME)
-            self._last_home = key
-            msg = streams.home_position(self)
-            if msg is not None:
-                self.broadcast(msg)
-        for sev, text in c.drain_outbox():
-            self.say(sev, text)
-        self._flight_events()
-        for sev, text in c.drain_outbox():  # raised while handling events
-            self.say(sev, text)
         if wall_s - self._last_expire > 1.0:
             self._last_expire = wall_s
             for link in self.links:
@@ -490,7 +614,6 @@ class Vehicle:
     # --- the loop -------------------------------------------------------------------------------------------
     def run(self) -> int:
         """Serve until stopped (SIGINT/SIGTERM, or PREFLIGHT_REBOOT_SHUTDOWN param1 = 2); the exit code."""
-        socks = [self.hil.sock] + [link.sock for link in self.links]
         _log(
             f"sysid {self.sysid}: HIL -> {self.cfg.hil_addr[0]}:{self.cfg.hil_addr[1]}, "
             + ", ".join(
@@ -498,23 +621,60 @@ class Vehicle:
             )
             + f", control {self.cfg.control_rate_hz:g} Hz, controller {self.flight.controller_kind}"
         )
+        hil = self.hil
+        hil_fd = hil.sock.fileno()
+        socks = [hil.sock] + [link.sock for link in self.links]
+        link_fds = [(link, link.sock.fileno()) for link in self.links]
+        poller = select.poll()  # for polling (see SPIN_S)
+        for sock in socks:
+            poller.register(sock, select.POLLIN)
+        hil_poll = select.poll()
+        hil_poll.register(hil.sock, select.POLLIN)
+
+        def hil_waiting() -> bool:
+            return bool(hil_poll.poll(0))
+
+        outbox = self._outbox
+        tm = self.timing
+        t_idle = _now()
+        spin = False  # the previous set came within SPIN_S of the previous answer
         while self.running:
             try:
-                select.select(socks, [], [], SELECT_TIMEOUT_S)
+                if outbox:  # telemetry still to send: look, do not wait
+                    ready = {fd for fd, _ev in poller.poll(0)}
+                else:
+                    ready = _wait_readable(poller, socks, SPIN_S if spin else 0.0)
             except InterruptedError:
                 continue
+            p0 = _now()
             t0 = self.clock()
-            self.hil.receive()
-            frame = self.hil.poll()
+            if hil_fd in ready:
+                hil.receive()
+            frame = hil.poll()  # also when nothing arrived: an overdue ODOMETRY is answered stale
+            p1 = _now()
             if frame is not None:
                 self.control_step(frame, t0)
-            for link in self.links:
-                for msg, addr in link.receive():
-                    self.dispatch(msg, link, addr, t0)
+                tm.wait += p0 - t_idle  # the wait that ended with a control step (not the idle ones)
+                spin = p0 - t_idle < SPIN_S
+            p2 = _now()
+            if outbox:
+                self._flush_streams(hil_waiting)
+                tm.streams += _now() - p2
+                p2 = _now()
+            for link, fd in link_fds:
+                if fd in ready:  # a datagram arriving meanwhile wakes the next select at once
+                    for msg, addr in link.receive():
+                        self.dispatch(msg, link, addr, t0)
+            p3 = _now()
             self.service(self.clock())
             if self.restart:
                 self._do_restart()
+            p4 = _now()
             self._busy_s += self.clock() - t0
+            tm.receive += p1 - p0
+            tm.links += p3 - p2
+            tm.service += p4 - p3
+            t_idle = p4
         return 0
 
     def _do_restart(self) -> None:
@@ -530,6 +690,7 @@ class Vehicle:
         self.running = False
 
     def close(self) -> None:
+        self._flush_streams()
         if self.cfg.save_params_on_exit and self.cfg.params_file:
             try:
                 self.params.save(self.cfg.params_file)
@@ -545,6 +706,30 @@ class Vehicle:
             f"stopped: {self._frames} control steps, {self.hil.resent_answers} answers resent, "
             f"{self.hil.stale_states} stale states, {self.bad_packets()} bad packets, {self.errors} errors"
         )
+        stats = self.timing.as_dict()
+        stats.update(
+            resent_answers=self.hil.resent_answers,
+            stale_states=self.hil.stale_states,
+            skipped=self.hil.skipped,
+            bad_packets=self.bad_packets(),
+            errors=self.errors,
+        )
+        _log(f"stats {json.dumps(stats)}")
+
+
+def _wait_readable(poller, socks: list, spin_s: float) -> set[int]:
+    """The file descriptors of ``socks`` that are readable: polled for up to ``spin_s`` (yielding the CPU
+    to anything else runnable between two looks), else select() for up to SELECT_TIMEOUT_S."""
+    if spin_s > 0.0:
+        until = _now() + spin_s
+        while True:
+            ready = poller.poll(0)
+            if ready:
+                return {fd for fd, _ev in ready}
+            if _now() >= until:
+                break
+            _yield()
+    return {s.fileno() for s in select.select(socks, [], [], SELECT_TIMEOUT_S)[0]}
 
 
 def run(cfg: Config) -> int:

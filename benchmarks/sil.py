@@ -1,33 +1,144 @@
-"""SIL link benchmark: the simulator's lockstep loop against a minimal responder process (no autopilot yet).
+"""SIL benchmark: the real pair of processes (``python -m simulator`` + ``python -m autopilot``) in lockstep.
 
-The simulator runs in this process (so its phase timers can be read); the responder is a separate process that
-answers every HIL_SENSOR at once with a hover command, as the cheapest possible autopilot. Prints one
-``name: value unit`` line per figure:
+Prints one ``name: value unit`` line per figure (DESIGN.md). Everything runs on free 127.0.0.1 ports and every
+process started here is stopped by its pid, also on failure.
 
-- µs per exchange on the simulator side, split into physics (plant.advance + truth), sensors, encoding,
-  socket send, and socket wait (round trip through the responder, decode included);
-- real-time factor at ``--speed 0``;
-- at ``--speed 1``: wake-up lateness of the paced loop (jitter) and the real-time factor.
+1. ``--speed 0`` (as fast as possible), 1 kHz physics, 250 Hz control: the paper's case study 2 (160 s,
+   ``paper`` scenario with drag and the random disturbances, adaptive controller, ``default`` gains) in bench
+   mode (``--trajectory case2 --auto-arm``), started in lockstep at t = 0 (``--hold-start``), each HIL set as
+   one datagram (``--batch-set``). Printed: the real-time factor (simulated seconds per wall second of the
+   lockstep loop), the wall time of the 160 s case, and the cost of one lockstep exchange split into its parts
+   from both processes' own counters: simulator physics, sensor models, encoding, send, decode of the answer,
+   wait for the answer; autopilot receive + decode, control step, encode + send of the answer, and what it
+   does after the answer (telemetry streams, housekeeping: overlapped with the simulator's physics); the
+   transport = the simulator's wait minus the autopilot's critical path (two loopback hops).
+   The same with one datagram per message (the default link) for comparison.
+2. ``--speed 1``, a 60 s hover (``--realtime-seconds``): control period error |period − 4 ms| of the
+   simulator's paced wake-ups (median, p99, max), the arrival jitter the autopilot sees, and the drift of
+   simulated time against wall time (max over the flight).
+3. The simulator alone against a minimal responder process (answers every HIL_SENSOR at once): the
+   simulator side's cost without the autopilot's.
 
-Run: ``python -m benchmarks.sil [--seconds S]``.
+Run: ``python -m benchmarks sil`` (all of it, ~2 min) or ``python -m benchmarks.sil [--case-seconds S]
+[--realtime-seconds S]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
+import json
 import os
+import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import textwrap
+import time
+from pathlib import Path
 
 import numpy as np
 
 from quadsil_common.ports import LOCALHOST
-from simulator.hil import HilConfig, HilSimulator, open_hil_socket
-from simulator.scenario import Plant, load_scenario
-from simulator.sensors import SensorModel, sensor_rng
+
+REPO = Path(__file__).resolve().parents[1]
+CONTROL_RATE_HZ = 250.0
+PHYSICS_RATE_HZ = 1000.0
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((LOCALHOST, 0))
+        return s.getsockname()[1]
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGTERM by pid, then SIGKILL."""
+    if proc.poll() is not None:
+        return
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=5.0)
+
+
+def fly_pair(
+    seconds_sim: float,
+    speed: float,
+    trajectory: str = "case2",
+    scenario: str = "paper",
+    sim_args: tuple[str, ...] = ("--batch-set",),
+    timeout_s: float = 300.0,
+) -> tuple[dict, dict, float]:
+    """One SIL flight of the real pair; (simulator stats, autopilot stats, wall s from start to exit)."""
+    with tempfile.TemporaryDirectory(prefix="quadsil-bench-") as tmp:
+        stats_path = Path(tmp) / "sim.json"
+        ap_log = Path(tmp) / "ap.log"
+        sim_log = Path(tmp) / "sim.log"
+        hil = free_udp_port()
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        t0 = time.perf_counter()
+        procs = []
+        try:
+            with open(sim_log, "w") as out:
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "simulator", "--scenario", scenario, "--seed", "0",
+                     "--speed", f"{speed:g}", "--physics-rate", f"{PHYSICS_RATE_HZ:g}",
+                     "--control-rate", f"{CONTROL_RATE_HZ:g}", "--hil-port", str(hil),
+                     "--duration", f"{seconds_sim:g}", "--telemetry-rate", "0", "--hold-start",
+                     "--stats-json", str(stats_path), *sim_args],
+                    cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT,
+                ))
+            with open(ap_log, "w") as err:
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "autopilot", "--trajectory", trajectory, "--auto-arm",
+                     "--controller", "adaptive", "--preset", "default", "--hil-port", str(hil),
+                     "--control-rate", f"{CONTROL_RATE_HZ:g}",
+                     "--gcs-port", str(free_udp_port()), "--api-port", str(free_udp_port()),
+                     "--gcs-remote", str(free_udp_port()), "--api-remote", str(free_udp_port())],
+                    cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=err,
+                ))
+            rc = procs[0].wait(timeout=timeout_s)
+            wall = time.perf_counter() - t0
+            _stop(procs[1])  # the autopilot prints its stats line when it stops
+        finally:
+            for p in reversed(procs):
+                _stop(p)
+        if rc != 0 or not stats_path.exists():
+            raise RuntimeError(f"simulator exit {rc}:\n{sim_log.read_text()[-2000:]}\n{ap_log.read_text()[-2000:]}")
+        sim = json.loads(stats_path.read_text())
+        ap = {}
+        for line in ap_log.read_text().splitlines():
+            if line.startswith("autopilot: stats "):
+                ap = json.loads(line[len("autopilot: stats "):])
+        return sim, ap, wall
+
+
+def exchange_split(sim: dict, ap: dict) -> dict[str, float]:
+    """µs per lockstep exchange of each part (see the module doc)."""
+    s, a = sim["per_step_us"], ap.get("per_step_us", {})
+    critical = a.get("receive", 0.0) + a.get("control", 0.0) + a.get("answer", 0.0)
+    return {
+        "exchange": sim["exchange_us"],
+        "sim_physics": s["physics"],
+        "sim_sensors": s["sensors"],
+        "sim_encoding": s["encode"],
+        "sim_send": s["send"],
+        "sim_decode": s["decode"],
+        "sim_wait_for_answer": s["wait"],
+        "ap_receive_decode": a.get("receive", float("nan")),
+        "ap_control": a.get("control", float("nan")),
+        "ap_encode_send": a.get("answer", float("nan")),
+        "ap_after_answer": a.get("streams", 0.0) + a.get("service", 0.0) + a.get("links", 0.0),
+        "ap_wait_for_set": a.get("wait", float("nan")),
+        "transport": s["wait"] - critical,
+    }
+
 
 RESPONDER = textwrap.dedent(
     """
@@ -55,64 +166,78 @@ RESPONDER = textwrap.dedent(
 )
 
 
-def run(seconds_sim: float, speed: float, control_rate_hz: float = 250.0, scenario: str = "paper",
-        batch_set: bool = False):
-    """One lockstep run against the responder; returns the simulator's HilStats."""
+def sim_only(seconds_sim: float, speed: float = 0.0, scenario: str = "paper", batch_set: bool = True):
+    """The simulator's loop in this process against the minimal responder; its HilStats."""
+    from simulator.hil import HilConfig, HilSimulator, open_hil_socket
+    from simulator.scenario import Plant, load_scenario
+    from simulator.sensors import SensorModel, sensor_rng
+
     sc = load_scenario(scenario)
     plant = Plant(sc)
     warm = copy.deepcopy(plant)  # JIT compile / cache load outside the measurement
-    warm.advance(np.zeros(4), 1.0 / control_rate_hz)
+    warm.advance(np.zeros(4), 1.0 / CONTROL_RATE_HZ)
     warm.truth()
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind((LOCALHOST, 0))
-        port = probe.getsockname()[1]
-    sock = open_hil_socket(port)
-    cfg = HilConfig(
-        sysid=1, control_rate_hz=control_rate_hz, speed=speed, duration_s=seconds_sim, batch_set=batch_set
-    )
+    sock = open_hil_socket(free_udp_port())
+    cfg = HilConfig(sysid=1, control_rate_hz=CONTROL_RATE_HZ, speed=speed, duration_s=seconds_sim,
+                    batch_set=batch_set)
     sim = HilSimulator(plant, SensorModel(sensor_rng(sc.seed)), sock, cfg, log=lambda _line: None)
-    hover = sc.vehicle.hover_motor_cmd()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    responder = subprocess.Popen([sys.executable, "-c", RESPONDER, str(port), repr(hover)], env=env)
+    port = sock.getsockname()[1]
+    hover = sc.vehicle.hover_motor_cmd()
+    responder = subprocess.Popen([sys.executable, "-c", RESPONDER, str(port), repr(hover)], env=env, cwd=REPO)
     try:
-        status = sim.run()
+        sim.run()
     finally:
         sock.close()
-        responder.terminate()
-        responder.wait(timeout=5.0)
+        _stop(responder)
     if sim.stats.lockstep_steps == 0:
-        raise RuntimeError(f"no lockstep with the responder ({status.name})")
+        raise RuntimeError("no lockstep with the responder")
     return sim.stats
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=20.0, help="simulated seconds at --speed 0")
-    ap.add_argument("--realtime-seconds", type=float, default=5.0, help="seconds at --speed 1")
+    ap.add_argument("--case-seconds", type=float, default=160.0, help="simulated seconds of case 2 at speed 0")
+    ap.add_argument("--realtime-seconds", type=float, default=60.0, help="simulated seconds at --speed 1")
     args = ap.parse_args([] if argv is None else argv)  # benchmarks.__main__ calls main() with its own argv
 
-    st = run(args.seconds, speed=0.0)
+    n = args.case_seconds
+    sim, apst, wall = fly_pair(n, speed=0.0)
+    print(f"sil_realtime_factor: {sim['real_time_factor']:.1f} x")
+    print(f"sil_case2_{n:g}s_wall: {sim['wall_s']:.2f} s")
+    print(f"sil_case2_{n:g}s_wall_with_startup: {wall:.2f} s")
+    for k, v in exchange_split(sim, apst).items():
+        print(f"sil_exchange_{k}: {v:.1f} us")
+    print(f"sil_resends_speed0: {sim['resends']} count")
+    sys.stdout.flush()
+
+    sim, apst, _ = fly_pair(n, speed=0.0, sim_args=())
+    print(f"sil_realtime_factor_one_datagram_per_message: {sim['real_time_factor']:.1f} x")
+    print(f"sil_exchange_one_datagram_per_message: {sim['exchange_us']:.1f} us")
+    sys.stdout.flush()
+
+    t = args.realtime_seconds
+    sim, apst, _ = fly_pair(t, speed=1.0, trajectory="hover", timeout_s=t + 120.0)
+    e, j = sim["period_err_s"], sim["jitter_s"]
+    print(f"sil_speed1_{t:g}s_period_error_median: {e['p50'] * 1e3:.4f} ms")
+    print(f"sil_speed1_{t:g}s_period_error_p99: {e['p99'] * 1e3:.3f} ms")
+    print(f"sil_speed1_{t:g}s_period_error_max: {e['max'] * 1e3:.3f} ms")
+    print(f"sil_speed1_{t:g}s_wakeup_late_median: {j['p50'] * 1e3:.4f} ms")
+    aj = apst.get("arrival_jitter_ms", {})
+    if aj:
+        print(f"sil_speed1_{t:g}s_autopilot_arrival_jitter_median: {aj['p50']:.3f} ms")
+        print(f"sil_speed1_{t:g}s_autopilot_arrival_jitter_p99: {aj['p99']:.3f} ms")
+    print(f"sil_speed1_{t:g}s_drift_max: {sim['drift_max_s'] * 1e3:.3f} ms")
+    print(f"sil_speed1_{t:g}s_realtime_factor: {sim['real_time_factor']:.4f} x")
+    print(f"sil_speed1_{t:g}s_pace_slips: {sim['pace_slips']} count")
+    sys.stdout.flush()
+
+    st = sim_only(20.0)
     per = st.per_step_us()
-    exchange_us = st.wall_s / st.steps * 1e6
-    print(f"sil_sim_exchange: {exchange_us:.1f} us")
-    print(f"sil_sim_physics: {per['physics']:.1f} us")
-    print(f"sil_sim_sensors: {per['sensors']:.1f} us")
-    print(f"sil_sim_encoding: {per['encode']:.1f} us")
-    print(f"sil_sim_socket_send: {per['send']:.1f} us")
-    print(f"sil_sim_socket_wait: {per['wait']:.1f} us")
-    print(f"sil_sim_realtime_factor_speed0: {st.real_time_factor:.1f} x")
-    print(f"sil_sim_resends_speed0: {st.resends} count")
-
-    st = run(args.seconds, speed=0.0, batch_set=True)
-    print(f"sil_sim_exchange_batched: {st.wall_s / st.steps * 1e6:.1f} us")
-    print(f"sil_sim_socket_send_batched: {st.per_step_us()['send']:.1f} us")
-
-    st = run(args.realtime_seconds, speed=1.0)
-    j = st.jitter_s
-    print(f"sil_sim_jitter_mean_speed1: {j['mean'] * 1e6:.1f} us")
-    print(f"sil_sim_jitter_p99_speed1: {j['p99'] * 1e6:.1f} us")
-    print(f"sil_sim_jitter_max_speed1: {j['max'] * 1e6:.1f} us")
-    print(f"sil_sim_realtime_factor_speed1: {st.real_time_factor:.4f} x")
+    print(f"sil_sim_only_exchange: {st.wall_s / st.steps * 1e6:.1f} us")
+    for k in ("physics", "sensors", "encode", "send", "wait", "decode"):
+        print(f"sil_sim_only_{k}: {per[k]:.1f} us")
+    print(f"sil_sim_only_realtime_factor: {st.real_time_factor:.1f} x")
     return 0
 
 

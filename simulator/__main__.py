@@ -4,6 +4,12 @@ Binds UDP 127.0.0.1:4560+N for the HIL link (lockstep with the autopilot, see :m
 scenario (built-in name or TOML file) and publishes ground truth and motor states on Zenoh when
 ``quadsil_common.telemetry`` is available. Exit codes: 0 = duration reached or stopped by SIGINT/SIGTERM,
 1 = cannot start (bad scenario, port taken), 2 = bad arguments, 3 = autopilot lost.
+
+``--hold-start`` holds t = 0 (re-sending the first HIL set) until the autopilot's first answer instead of
+free-running with motors off, so that a bench or equivalence flight starts in lockstep at exactly t = 0;
+``--batch-set`` sends each set as one datagram (fewer syscalls and wake-ups: the fast set-up at
+``--speed 0``); ``--stats-json FILE`` writes the run's counters and timings, ``--record FILE`` (.npz) the
+state and motor command of every control step.
 """
 
 from __future__ import annotations
@@ -11,6 +17,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import json
 import signal
 import sys
 
@@ -54,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hil-port", type=int, default=None, help="UDP port to bind (default 4560+N)")
     p.add_argument("--duration", type=_positive_rate, default=None, help="simulated seconds, then exit")
     p.add_argument("--timeout", type=_positive_rate, default=5.0,
-                   help="wall seconds without an autopilot answer before it counts as lost")
+                   help="wall seconds without an autopilot answer before it counts as lost "
+                        "(at most 0.5 s once its port is reported closed)")
     p.add_argument("--resend-ms", type=_positive_rate, default=20.0,
                    help="wall ms without an answer before the same HIL_SENSOR set is sent again")
     p.add_argument("--on-lost", choices=("exit", "freerun"), default="exit",
@@ -63,6 +71,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep the world paused at t=0 until the autopilot's first datagram (default: yes)")
     p.add_argument("--batch-set", action="store_true",
                    help="send each HIL set as one datagram of concatenated MAVLink frames")
+    p.add_argument("--hold-start", action="store_true",
+                   help="hold t=0 and re-send the first HIL set until the autopilot's first answer "
+                        "(lockstep from exactly t=0) instead of free-running with motors off until then; "
+                        "implies --wait-for-autopilot")
+    p.add_argument("--stats-json", default=None, metavar="FILE",
+                   help="write the run's counters, per-step timings and pacing figures as JSON at exit")
+    p.add_argument("--record", default=None, metavar="FILE",
+                   help="write every control step's time_usec, plant state x[17] and motor command (.npz)")
     p.add_argument("--gps-rate", type=_positive_rate, default=10.0, help="HIL_GPS rate, Hz")
     p.add_argument("--telemetry-rate", type=_non_negative, default=50.0,
                    help="Zenoh 'state'/'motors' rate, Hz of simulated time (0 = no telemetry)")
@@ -135,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
             gps_rate_hz=args.gps_rate,
             publish_rate_hz=args.telemetry_rate,
             batch_set=args.batch_set,
+            hold_start=args.hold_start,
+            record=args.record is not None,
         )
         plant = Plant(scenario)
     except ValueError as e:
@@ -164,14 +182,28 @@ def main(argv: list[str] | None = None) -> int:
         f"seed {scenario.seed}, physics {args.physics_rate:g} Hz, control {args.control_rate:g} Hz, {speed}",
         flush=True,
     )
+    status = None
     try:
         status = sim.run()
     finally:
         sock.close()
         close_telemetry()
+        _write_outputs(args, sim, status)
     reason = f" ({sim.stop_reason})" if sim.stop_reason else ""
     print(f"quadsil-sim: {sim.stats.summary(status, plant.time_usec / USEC_PER_S)}{reason}", flush=True)
     return status.exit_code
+
+
+def _write_outputs(args, sim, status) -> None:
+    """--stats-json and --record files (also after an error: whatever was measured)."""
+    try:
+        if args.stats_json:
+            with open(args.stats_json, "w") as f:
+                json.dump(sim.stats.as_dict(status), f, indent=1)
+        if args.record:
+            np.savez(args.record, **sim.recording())
+    except OSError as e:
+        print(f"quadsil-sim: cannot write {e.filename}: {e.strerror}", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ one *set* of datagrams, one MAVLink 2 message each, all with ``time_usec = t``::
 
 ODOMETRY, the autopilot's ground-truth state source, always comes last: an autopilot that has read the
 ODOMETRY of ``t`` has the whole set. With ``batch_set`` the set travels as one datagram of concatenated
-frames (legal MAVLink over UDP, one syscall instead of four, and a set is then lost whole or not at all).
+frames (legal MAVLink over UDP, one syscall and one wake-up of the autopilot instead of three or four, and a
+set is then lost whole or not at all); the fast SIL set-ups use it.
 In lockstep the simulator then waits for ``HIL_ACTUATOR_CONTROLS`` with the same ``time_usec`` (``flags``
 bit 0 = lockstep), applies ``controls[0..3]`` (motors 1..4, fraction of ``v_max``; all 0 unless ``mode`` has
 the armed bit), integrates one control period and sends the next set.
@@ -15,25 +16,34 @@ the armed bit), integrates one control period and sends the next set.
 States of the link:
 
 - *waiting* (default, ``wait_for_autopilot``): the world is paused at t = 0 until the first valid MAVLink
-  datagram arrives; its sender becomes the peer. Starting paused makes a SIL flight start at t = 0 like the
-  in-process loop (same seed, same flight) and keeps an airborne start from falling while the autopilot boots.
-- *free-run*: sets are sent to the peer (once known) and the plant advances with motors off, paced at
-  ``speed`` (real time when speed is 0, so that the autopilot can join), until the first actuator message
-  with the lockstep flag. An autopilot that answers without the flag is flown without lockstep: its latest
-  controls are applied.
+  datagram arrives; its sender becomes the peer. Starting paused keeps an airborne start from falling while
+  the autopilot boots.
+- *free-run* (PX4-like, the default after waiting): sets are sent to the peer (once known) and the plant
+  advances with motors off, paced at ``speed`` (real time when speed is 0, so that the autopilot can join),
+  until the first actuator message with the lockstep flag. An autopilot that answers without the flag is
+  flown without lockstep: its latest controls are applied.
+- *hold-start* (``hold_start``, ``--hold-start``): instead of free-running, time stays at t = 0 and the first
+  set is re-sent every ``resend_timeout_s`` until the autopilot answers it, so that the flight starts in
+  lockstep at exactly t = 0 whatever the load — what a SIL flight that must equal the in-process closed loop
+  (same seed, same flight) needs. It implies waiting for the autopilot.
 - *lockstep*: exactly one control period per answered set. No answer within ``resend_timeout_s`` (wall): the
   same set (same bytes, same ``time_usec``) is sent again and counted. Answers whose ``time_usec`` is not the
   pending one are stale: ignored and counted (an autopilot answering a resent set twice produces one). No
-  answer at all for ``lost_timeout_s``: "autopilot lost", then exit (``on_lost="exit"``, the default, so that
-  the launcher or a supervisor sees it) or back to free-run (``on_lost="freerun"``).
+  answer at all for ``lost_timeout_s`` — or for :data:`PORT_CLOSED_LOST_S` once the kernel reports the
+  autopilot's port closed (ICMP port unreachable: the process is gone, not just slow) — "autopilot lost",
+  then exit (``on_lost="exit"``, the default, so that the launcher or a supervisor sees it) or back to
+  free-run (``on_lost="freerun"``).
 
 Datagrams that are not MAVLink (or fail their CRC) are counted as bad and ignored; other MAVLink messages
 (HEARTBEAT, COMMAND_LONG, ...) only serve to learn the peer. The simulator never sends HEARTBEAT: it must not
 look like a vehicle. It speaks as system 1+N, component ``MAV_COMP_ID_IMU`` (200), as PX4's Gazebo plugin.
 
-The hot path packs frames straight from values (:class:`FramePacker`, byte-identical to pymavlink's codec,
-~3 µs a frame) and keeps timing counters per phase (physics, sensors, encoding, send, wait for
-the answer, pacing), see :class:`HilStats`.
+Hot path (one exchange every control period, ~10 000 a wall second at 40× real time): frames are packed
+straight from values (:class:`~quadsil_common.fastmav.FramePacker`, byte-identical to pymavlink's codec) and
+the answer is decoded with a precompiled struct and its CRC checked (:func:`fast_answer`); anything unusual
+goes through pymavlink as before. While the autopilot answers fast, the wait polls (:data:`SPIN_S`). Timing
+counters per phase (physics, sensors, encoding, send, wait for the answer, decode, pacing) and, when paced,
+the drift of simulated time against wall time are kept in :class:`HilStats`.
 Telemetry leaves through an optional ``publish(topic, record)`` callable (``quadsil_common.telemetry``),
 decimated on simulated time; it must not block.
 """
@@ -42,14 +52,19 @@ from __future__ import annotations
 
 import enum
 import math
+import os
+import select
 import socket
 import struct
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
+from quadsil_common.fastmav import FRAME_OVERHEAD, HEADER_LEN_V2, MAGIC_V2, FramePacker, crc16
 from quadsil_common.geo import Origin, ned_to_geodetic
 from quadsil_common.mav import mavlink, new_codec
 from quadsil_common.ports import LOCALHOST
@@ -64,6 +79,66 @@ NAN21 = [math.nan] * 21  # ODOMETRY covariances: NaN in the first element = unkn
 _ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 _LOCKSTEP = mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 _MSG_ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+_ACTUATORS_LEN = mavlink.MAVLink_hil_actuator_controls_message.unpacker.size  # 81-byte payload
+_ACTUATORS_CRC_EXTRA = bytes((mavlink.MAVLink_hil_actuator_controls_message.crc_extra,))
+_ACTUATORS_HEAD = struct.Struct("<QQ4f")  # wire order: time_usec, flags, controls[0..3] (..15), mode (byte 80)
+PORT_CLOSED_LOST_S = 0.5  # the autopilot's port refuses datagrams this long: it is gone, do not wait longer
+# While the autopilot answers within this (wall) time, the simulator waits for the next answer by polling
+# (yielding the CPU to anything runnable) instead of sleeping in the kernel. Measured on the 2-core VM: code
+# that ran after a ~60 µs sleep is ~1.7x slower than the same code after a busy wait (a halted vCPU comes
+# back cold), and a sleeping receiver costs the sender a wake-up; the pair ran 9–12x real time sleeping,
+# 21–25x polling. Only while the answers come that fast (unpaced lockstep): a paced, slow or absent peer
+# costs no CPU. QUADSIL_SPIN_US sets the budget (0: never poll), for machines shared with other work.
+SPIN_S = float(os.environ.get("QUADSIL_SPIN_US", "500")) * 1e-6
+_now = time.perf_counter  # spin deadlines: wall time, whatever clock the stats use
+# Linux reports ICMP "port unreachable" on an unconnected UDP socket only with IP_RECVERR (in.h: 11), as an
+# error queue entry naming the destination: that is how a dead autopilot (its port closed) is told apart
+# from a slow one. Elsewhere the lost timeout alone applies.
+_IP_RECVERR = getattr(socket, "IP_RECVERR", 11)
+_MSG_ERRQUEUE = getattr(socket, "MSG_ERRQUEUE", 0)
+_yield = getattr(os, "sched_yield", lambda: None)
+
+__all__ = [
+    "LOCKSTEP_MARKER", "Answer", "ExitStatus", "FramePacker", "HilConfig", "HilSimulator", "HilStats", "Mode",
+    "decode_datagram", "fast_answer", "motor_cmd_from", "open_hil_socket",
+]
+
+
+class Answer(NamedTuple):
+    """What the loop needs of one HIL_ACTUATOR_CONTROLS (field names as the message's)."""
+
+    time_usec: int
+    flags: int
+    mode: int
+    controls: tuple  # motors 1..4
+    src_system: int
+
+    @classmethod
+    def of(cls, msg) -> Answer:
+        return cls(msg.time_usec, msg.flags, msg.mode, tuple(msg.controls[:4]), msg.get_srcSystem())
+
+
+def fast_answer(data: bytes) -> Answer | None:
+    """The datagram as one unsigned MAVLink 2 HIL_ACTUATOR_CONTROLS with a valid CRC (the autopilot's usual
+    answer), without pymavlink's parser; None for anything else (then pymavlink parses it)."""
+    n = len(data)
+    if (
+        n < FRAME_OVERHEAD
+        or data[0] != MAGIC_V2
+        or n != FRAME_OVERHEAD + data[1]
+        or data[2] != 0  # incompat flags: signed frames go through pymavlink
+        or data[7] != _MSG_ACTUATORS
+        or data[8] != 0
+        or data[9] != 0
+        or data[1] > _ACTUATORS_LEN
+    ):
+        return None
+    if crc16(data[1 : n - 2] + _ACTUATORS_CRC_EXTRA) != data[n - 2] | (data[n - 1] << 8):
+        return None
+    payload = data[HEADER_LEN_V2 : n - 2]
+    payload += bytes(_ACTUATORS_LEN - len(payload))  # MAVLink 2 trailing-zero truncation
+    t, flags, c0, c1, c2, c3 = _ACTUATORS_HEAD.unpack_from(payload)
+    return Answer(t, flags, payload[80], (c0, c1, c2, c3), data[5])
 
 
 class ExitStatus(enum.Enum):
@@ -100,6 +175,8 @@ class HilConfig:
     gps_rate_hz: float = 10.0
     publish_rate_hz: float = 50.0  # simulated-time rate of the 'state' and 'motors' records; 0 = off
     batch_set: bool = False  # the whole set in one datagram (one sendto; the peer must parse every message)
+    hold_start: bool = False  # hold t = 0, re-sending the first set, until the first answer (implies waiting)
+    record: bool = False  # keep every step's state and command (HilSimulator.recording)
     origin: Origin = Origin()
 
     def __post_init__(self):
@@ -138,7 +215,8 @@ class HilStats:
     sensors_s: float = 0.0  # sensor models
     encode_s: float = 0.0  # filling and packing the messages
     send_s: float = 0.0  # sendto of the set (and resends)
-    wait_s: float = 0.0  # waiting for and decoding the answer (lockstep) / polling (free-run)
+    wait_s: float = 0.0  # waiting for the answer (lockstep) / polling (free-run), socket calls included
+    decode_s: float = 0.0  # decoding received datagrams
     pace_s: float = 0.0  # sleeping until the next deadline
     wall_start_s: float = 0.0
     wall_end_s: float = 0.0
@@ -146,7 +224,10 @@ class HilStats:
     sim_end_usec: int = 0
     lockstep_since_usec: int | None = None
     jitter_s: dict = field(default_factory=dict)  # wake-up lateness since the last mode change
+    period_err_s: dict = field(default_factory=dict)  # |control period − nominal| of the paced wake-ups
     pace_slips: int = 0  # times the pacing fell > 0.25 s behind and re-anchored
+    drift_max_s: float = 0.0  # paced lockstep: max |wall − simulated/speed| since lockstep, re-anchors included
+    drift_end_s: float = 0.0  # the same at the end
 
     @property
     def steps(self) -> int:
@@ -167,8 +248,24 @@ class HilStats:
     def per_step_us(self) -> dict[str, float]:
         """Mean µs per control period of each phase."""
         n = max(self.steps, 1)
-        phases = ("physics", "sensors", "encode", "send", "wait", "pace")
+        phases = ("physics", "sensors", "encode", "send", "wait", "decode", "pace")
         return {k: getattr(self, f"{k}_s") / n * 1e6 for k in phases}
+
+    def as_dict(self, status: ExitStatus | None = None) -> dict:
+        """Machine-readable figures (``--stats-json``): counters, totals, per-step µs, pacing."""
+        d = {k: v for k, v in self.__dict__.items() if not isinstance(v, dict)}
+        d.update(
+            status=None if status is None else status.name.lower(),
+            steps=self.steps,
+            sim_s=self.sim_s,
+            wall_s=self.wall_s,
+            real_time_factor=self.real_time_factor,
+            per_step_us=self.per_step_us(),
+            exchange_us=self.wall_s / self.steps * 1e6 if self.steps else 0.0,
+            jitter_s=dict(self.jitter_s),
+            period_err_s=dict(self.period_err_s),
+        )
+        return d
 
     def summary(self, status: ExitStatus, t_sim_s: float) -> str:
         parts = [
@@ -186,6 +283,7 @@ class HilStats:
         if self.jitter_s.get("count"):
             j = self.jitter_s
             parts.append(f"jitter p99 {j['p99'] * 1e3:.3f} ms max {j['max'] * 1e3:.3f} ms")
+            parts.append(f"drift max {self.drift_max_s * 1e3:.3f} ms")
         return ", ".join(parts)
 
 
@@ -198,7 +296,16 @@ def open_hil_socket(port: int) -> socket.socket:
         sock.close()
         raise OSError(e.errno, f"cannot bind udp {LOCALHOST}:{port}: {e.strerror}") from None
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    _report_port_errors(sock)
     return sock
+
+
+def _report_port_errors(sock: socket.socket) -> None:
+    if sys.platform.startswith("linux") and _MSG_ERRQUEUE:
+        try:
+            sock.setsockopt(socket.IPPROTO_IP, _IP_RECVERR, 1)
+        except OSError:
+            pass
 
 
 def decode_datagram(codec, data: bytes) -> tuple[list, int]:
@@ -252,12 +359,17 @@ class HilSimulator:
         self.plant = plant
         self.sensors = sensors
         self.sock = sock
+        sock.setblocking(False)  # waits are select() calls, so that a poll needs no mode switch
+        _report_port_errors(sock)
+        self._poller = select.poll()  # for polling without taking the socket's queue lock (see _recv_datagram)
+        self._poller.register(sock, select.POLLIN)
         self.cfg = config
         self.publish = publish
         self.log = log or (lambda line: print(f"quadsil-sim: {line}", flush=True))
         self.clock = clock
         self.stats = HilStats()
-        self.mode = Mode.WAITING if config.wait_for_autopilot else Mode.FREE_RUN
+        waiting = config.wait_for_autopilot or config.hold_start
+        self.mode = Mode.WAITING if waiting else Mode.FREE_RUN
         self.peer: tuple[str, int] | None = None
         self.tx = new_codec(config.sysid, config.compid)
         self.rx = new_codec(config.sysid, config.compid)
@@ -275,6 +387,13 @@ class HilSimulator:
         self._next_gps_usec = 0
         self._next_publish_usec = 0
         self._warned_no_lockstep = False
+        self._established = False  # lockstep established at least once (the marker line was printed)
+        self._refused_since: float | None = None  # wall time the peer's port was first reported closed
+        self._drift_anchor: tuple[float, int] | None = None  # (wall s, time_usec) when paced lockstep began
+        self._spin_s = 0.0  # poll this long before sleeping on the socket (see SPIN_S)
+        self._rec_t: list[int] = []
+        self._rec_x: list[bytes] = []
+        self._rec_cmd: list[bytes] = []
         self._build_messages()
 
     # -- control ------------------------------------------------------------------------------------------
@@ -295,6 +414,17 @@ class HilSimulator:
         speed = self.cfg.speed if mode is Mode.LOCKSTEP else self._free_run_speed()
         self.pacer.set_speed(speed, self._step)
         self.pacer.reset_jitter()  # the statistics describe the current mode (lockstep, normally)
+        self._drift_anchor = None
+
+    def recording(self) -> dict[str, np.ndarray]:
+        """With ``record``: per control step the set's ``time_usec``, the plant state ``x`` (float64[17],
+        docs/contracts.md) at that time, and the motor command applied over the following period."""
+        n = len(self._rec_cmd)
+        return {
+            "time_usec": np.array(self._rec_t[:n], dtype=np.int64),
+            "x": np.frombuffer(b"".join(self._rec_x[:n]), dtype=np.float64).reshape(n, -1),
+            "motor_cmd_01": np.frombuffer(b"".join(self._rec_cmd), dtype=np.float64).reshape(n, 4),
+        }
 
     # -- messages -----------------------------------------------------------------------------------------
 
@@ -367,47 +497,132 @@ class HilSimulator:
 
     def _send_set(self) -> None:
         c0 = self.clock()
+        sock, peer = self.sock, self.peer
         for buf in self._set:
             try:
-                self.sock.sendto(buf, self.peer)
-            except OSError:  # e.g. ICMP port unreachable reported on a previous send: the peer is gone
+                sock.sendto(buf, peer)
+            except ConnectionRefusedError:  # ICMP port unreachable from an earlier send: the peer is gone
+                self.stats.send_errors += 1
+                self._port_closed()
+            except OSError:
                 self.stats.send_errors += 1
         self.stats.send_s += self.clock() - c0
 
     # -- receiving ----------------------------------------------------------------------------------------
 
-    def _recv(self, timeout_s: float) -> list:
-        """Valid messages of the next datagram within ``timeout_s`` ([] if none); learns the peer."""
+    def _port_closed(self) -> None:
+        """The kernel reported a datagram refused (ICMP port unreachable): if it was the autopilot's, note
+        since when its port is closed."""
+        if self._drain_port_errors() and self._refused_since is None:
+            self._refused_since = self.clock()
+            if self.mode is Mode.LOCKSTEP and self.peer is not None:
+                self.log(
+                    f"the autopilot's port {self.peer[0]}:{self.peer[1]} is closed (ICMP port unreachable): "
+                    f"it is lost unless it answers within {PORT_CLOSED_LOST_S:g} s"
+                )
+
+    def _drain_port_errors(self) -> bool:
+        """Empty the socket's error queue (else it stays readable for poll); True if an entry was about a
+        datagram to the peer (or the queue cannot be read: then trust the error)."""
+        if not _MSG_ERRQUEUE:
+            return True
+        about_peer = False
+        for _ in range(64):
+            try:
+                _data, _anc, _flags, addr = self.sock.recvmsg(512, 512, _MSG_ERRQUEUE)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                return True
+            about_peer = about_peer or addr == self.peer
+        return about_peer
+
+    def _recv_datagram(self, timeout_s: float, spin_s: float) -> tuple[bytes, tuple] | None:
+        """The next datagram and its sender within ``timeout_s`` (None if none), polling the first
+        ``spin_s`` of it."""
+        sock = self.sock
+        try:  # an answer already there costs no select()
+            return sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            pass
+        except ConnectionRefusedError:  # reported for a datagram we sent to a closed port: nothing to read
+            self._port_closed()
+            return None
+        except OSError:
+            return None
+        if spin_s > 0.0:
+            # Poll readiness (lockless in the kernel: the autopilot's sendto does not contend with us),
+            # yielding the CPU to anything else runnable between two looks.
+            poll = self._poller.poll
+            spin_until = _now() + min(spin_s, timeout_s)
+            while not poll(0):
+                if _now() >= spin_until:
+                    break
+                _yield()
+            else:
+                return self._recv_ready()
+        remaining = timeout_s - min(spin_s, timeout_s)
+        if remaining <= 0.0:
+            return None
         try:
-            self.sock.settimeout(max(timeout_s, 0.0))
-            data, addr = self.sock.recvfrom(65535)
-        except (TimeoutError, BlockingIOError, InterruptedError):
+            if not select.select([sock], [], [], remaining)[0]:
+                return None
+        except InterruptedError:
+            return None
+        return self._recv_ready()
+
+    def _recv_ready(self) -> tuple[bytes, tuple] | None:
+        """recvfrom on the socket that was just reported readable."""
+        try:
+            return self.sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):  # readable for an error queue entry only
+            self._port_closed()
+            return None
+        except ConnectionRefusedError:
+            self._port_closed()
+            return None
+        except OSError:
+            return None
+
+    def _recv(self, timeout_s: float, spin_s: float = 0.0) -> list[Answer]:
+        """The HIL_ACTUATOR_CONTROLS of the next datagram within ``timeout_s`` ([] if none); any valid
+        MAVLink datagram teaches the peer, messages of other types are counted."""
+        got = self._recv_datagram(max(timeout_s, 0.0), spin_s)
+        if got is None:
             return []
-        except OSError:  # ConnectionRefused after sending to a closed port: nothing to read
-            return []
-        msgs, bad = decode_datagram(self.rx, data)
-        self.stats.bad_packets += bad
-        if msgs and addr != self.peer:
+        data, addr = got
+        c0 = self.clock()
+        a = fast_answer(data)
+        if a is not None:
+            answers = [a]
+        else:  # anything else: pymavlink, with its bad-packet accounting
+            msgs, bad = decode_datagram(self.rx, data)
+            self.stats.bad_packets += bad
+            answers = [Answer.of(m) for m in msgs if m.get_msgId() == _MSG_ACTUATORS]
+            self.stats.other_messages += len(msgs) - len(answers)
+            if msgs:
+                self._heard(addr, msgs[0].get_srcSystem())
+        self.stats.decode_s += self.clock() - c0
+        if answers:
+            self._heard(addr, answers[0].src_system)
+        return answers
+
+    def _heard(self, addr: tuple[str, int], sysid: int) -> None:
+        """A valid MAVLink datagram from ``addr``: the peer (and its port is open)."""
+        if addr != self.peer:
             if self.peer is None:
                 self.log(
-                    f"autopilot heard from {addr[0]}:{addr[1]} (system {msgs[0].get_srcSystem()}); "
-                    "free-running until its first HIL_ACTUATOR_CONTROLS"
+                    f"autopilot heard from {addr[0]}:{addr[1]} (system {sysid}); "
+                    + ("holding t=0 until its first HIL_ACTUATOR_CONTROLS" if self.cfg.hold_start
+                       else "free-running until its first HIL_ACTUATOR_CONTROLS")
                 )
             else:
                 self.log(f"autopilot address changed {self.peer[0]}:{self.peer[1]} -> {addr[0]}:{addr[1]}")
             self.peer = addr
-        return msgs
-
-    def _actuators(self, msgs) -> list:
-        out = []
-        for m in msgs:
-            if m.get_msgId() == _MSG_ACTUATORS:
-                out.append(m)
-            else:
-                self.stats.other_messages += 1
-        return out
+        self._refused_since = None
 
     def _lockstep_established(self, t_usec: int) -> None:
+        self._established = True
         self.stats.lockstep_since_usec = t_usec
         self.log(f"{LOCKSTEP_MARKER} with {self.peer[0]}:{self.peer[1]} at t={t_usec / USEC_PER_S:.3f} s")
 
@@ -423,47 +638,66 @@ class HilSimulator:
     def _await_answer(self, t_usec: int) -> np.ndarray | None:
         """Lockstep: the motor command answering the set of ``t_usec``; None if the autopilot is lost or a
         stop was requested. Resends the set after each ``resend_timeout_s`` without an answer."""
-        cfg, clock = self.cfg, self.clock
+        cfg, clock, st = self.cfg, self.clock, self.stats
         t_first = t_sent = clock()
         lost_at = t_first + cfg.lost_timeout_s
         resend_cost_s = 0.0  # resends count as send time, not wait time
+        decode_before_s = st.decode_s  # decoding counts as decode time, not wait time
+        spin_s = self._spin_s
+        self._spin_s = 0.0  # unless this answer comes quickly
         try:
             while self._stop_reason is None:
                 now = clock()
                 if now >= lost_at:
-                    self.stats.lost += 1
+                    st.lost += 1
                     self.log(
                         f"autopilot lost: no HIL_ACTUATOR_CONTROLS for {cfg.lost_timeout_s:.1f} s "
                         f"(waiting for the answer to t={t_usec / USEC_PER_S:.3f} s, "
-                        f"{self.stats.resends} resends so far)"
+                        f"{st.resends} resends so far)"
+                    )
+                    return None
+                refused = self._refused_since
+                if refused is not None and now - refused >= PORT_CLOSED_LOST_S and refused >= t_first:
+                    st.lost += 1
+                    self.log(
+                        f"autopilot lost: its port is closed (no HIL_ACTUATOR_CONTROLS for "
+                        f"{now - t_first:.1f} s, waiting for the answer to t={t_usec / USEC_PER_S:.3f} s)"
                     )
                     return None
                 resend_at = t_sent + cfg.resend_timeout_s
                 if now >= resend_at:
                     self._send_set()
-                    self.stats.resends += 1
+                    st.resends += 1
                     t_sent = clock()
                     resend_cost_s += t_sent - now
                     continue
-                for m in self._actuators(self._recv(min(resend_at, lost_at) - now)):
+                answers = self._recv(min(resend_at, lost_at) - now, spin_s)
+                spin_s = 0.0  # poll once per answer, then sleep on the socket
+                for m in answers:
                     if not m.flags & _LOCKSTEP:
                         return self._non_lockstep(m)
                     if m.time_usec == t_usec:
+                        if not self._established:  # --hold-start: the first answer, at t = 0
+                            self._enter(Mode.LOCKSTEP)  # pace from now, not from when the hold began
+                            self._lockstep_established(t_usec)
+                        elif clock() - t_first < SPIN_S:
+                            self._spin_s = SPIN_S  # a fast autopilot: poll for its next answer too
                         return motor_cmd_from(m)
-                    self.stats.stale += 1
+                    st.stale += 1
             return None
         finally:
-            self.stats.wait_s += clock() - t_first - resend_cost_s
+            st.wait_s += clock() - t_first - resend_cost_s - (st.decode_s - decode_before_s)
 
     def _poll_free_run(self, t_usec: int) -> np.ndarray | None:
         """Free-run: read datagrams until shortly before the next deadline; the first lockstep answer switches
         to lockstep (for this very set if it answers it, else by waiting for the answer to this set)."""
         c0 = self.clock()
+        decode_before_s = self.stats.decode_s
         deadline = self.pacer.deadline_s(self._step + 1) - 1.5e-3  # socket timeouts round up to whole ms
         cmd = None
         await_this_set = False
         while self._stop_reason is None and cmd is None and not await_this_set:
-            for m in self._actuators(self._recv(deadline - self.clock())):
+            for m in self._recv(deadline - self.clock()):
                 if not m.flags & _LOCKSTEP:
                     self._non_lockstep(m)
                     continue
@@ -477,7 +711,7 @@ class HilSimulator:
                 break
             if self.clock() >= deadline:
                 break
-        self.stats.wait_s += self.clock() - c0
+        self.stats.wait_s += self.clock() - c0 - (self.stats.decode_s - decode_before_s)
         if await_this_set:
             return self._await_answer(t_usec)
         if cmd is None:
@@ -497,6 +731,10 @@ class HilSimulator:
 
     def _publish(self, tr, cmd: np.ndarray) -> None:
         t_s = tr.time_usec / USEC_PER_S
+        veh = self.plant.params
+        volts = (cmd * veh.v_max_v).tolist()
+        rotor = tr.rotor_rad_s.tolist()
+        k_e, r_dc = veh.k_e_v_s, veh.r_dc_ohm
         try:
             self.publish(
                 "state",
@@ -519,8 +757,11 @@ class HilSimulator:
                 {
                     "t_s": t_s,
                     "motor_cmd_01": cmd.tolist(),
-                    "voltage_v": (cmd * self.plant.params.v_max_v).tolist(),
-                    "rotor_rad_s": tr.rotor_rad_s.tolist(),
+                    "voltage_v": volts,
+                    "rotor_rad_s": rotor,
+                    # Electrical power drawn by each DC motor now, V·(V − k_e·ω)/R_DC with the true plant's
+                    # constants (the command just received, the rotor speed now: the offline loop's energy).
+                    "power_w": [u * (u - k_e * om) / r_dc for u, om in zip(volts, rotor, strict=True)],
                 },
             )
         except Exception:  # noqa: BLE001 - telemetry must never stop the simulation
@@ -540,7 +781,12 @@ class HilSimulator:
             port = self.sock.getsockname()[1]
             self.log(f"free-running from t=0 with motors off; HIL on udp {LOCALHOST}:{port}")
         st.wall_start_s = clock()  # the world starts now
-        self._enter(Mode.FREE_RUN)
+        # --hold-start: lockstep on the very first set (re-sent until answered), no free-run at all.
+        self._enter(Mode.LOCKSTEP if cfg.hold_start else Mode.FREE_RUN)
+        paced = cfg.speed > 0
+        speed = cfg.speed
+        record = cfg.record
+        deferred = None  # (truth, command) of a step whose telemetry is still to publish
         while True:
             if self._stop_reason is not None:
                 status = ExitStatus.STOPPED
@@ -556,6 +802,9 @@ class HilSimulator:
             if self.peer is not None:
                 self._send_set()
                 st.sets_sent += 1
+            if deferred is not None:  # the previous step's telemetry, while the autopilot computes
+                self._publish(*deferred)
+                deferred = None
             lockstep = self.mode is Mode.LOCKSTEP
             cmd = self._await_answer(t_usec) if lockstep else self._poll_free_run(t_usec)
             if cmd is None:  # stop requested, or the autopilot is lost
@@ -572,8 +821,12 @@ class HilSimulator:
                 st.lockstep_steps += 1
             else:
                 st.free_run_steps += 1
+            if record:
+                self._rec_t.append(t_usec)
+                self._rec_x.append(plant.x.tobytes())
+                self._rec_cmd.append(cmd.tobytes())
             if self.publish is not None and self.publish_period_usec and t_usec >= self._next_publish_usec:
-                self._publish(tr, cmd)
+                deferred = (tr, cmd)  # published once the next set is out: off the lockstep's critical path
                 self._next_publish_usec += self.publish_period_usec
                 if self._next_publish_usec <= t_usec:
                     self._next_publish_usec = t_usec + self.publish_period_usec
@@ -583,53 +836,34 @@ class HilSimulator:
             st.physics_s += c1 - c0
             self._step += 1
             self.pacer.wait(self._step)
-            st.pace_s += clock() - c1
+            c2 = clock()
+            st.pace_s += c2 - c1
+            if paced and self.mode is Mode.LOCKSTEP:
+                self._track_drift(c2, plant.time_usec, speed)
+        if deferred is not None:
+            self._publish(*deferred)
         return self._finish(status)
+
+    def _track_drift(self, wall_s: float, t_usec: int, speed: float) -> None:
+        """Simulated time against wall time since paced lockstep began (pacing re-anchors count as drift)."""
+        a = self._drift_anchor
+        if a is None:
+            self._drift_anchor = (wall_s, t_usec)
+            return
+        d = (wall_s - a[0]) - (t_usec - a[1]) / USEC_PER_S / speed
+        st = self.stats
+        st.drift_end_s = d
+        if abs(d) > st.drift_max_s:
+            st.drift_max_s = abs(d)
 
     def _finish(self, status: ExitStatus) -> ExitStatus:
         st = self.stats
         st.wall_end_s = self.clock()
         st.sim_end_usec = self.plant.time_usec
         st.jitter_s = self.pacer.jitter_stats_s()
+        st.period_err_s = self.pacer.period_error_stats_s()
         st.pace_slips = self.pacer.slips
         return status
-
-
-class FramePacker:
-    """MAVLink 2 frames of one message type packed straight from values in wire order; byte-identical to
-    pymavlink's ``msg.pack(codec)`` (trailing zeros trimmed, CRC with crc_extra), and it counts ``codec.seq``.
-
-    ~3 µs per frame instead of ~5–15 µs for pymavlink's message objects. ``head_format`` + constant ``tail``
-    let a message whose last fields never change (ODOMETRY's covariances) pack only the varying head.
-    """
-
-    def __init__(self, msg_cls, codec, head_format: str | None = None, tail: bytes = b""):
-        self._struct = struct.Struct(head_format or msg_cls.unpacker.format)
-        self._tail = tail
-        self._codec = codec
-        msgid = msg_cls.id
-        self._ids = bytes(
-            (codec.srcSystem, codec.srcComponent, msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16)
-        )
-        self._crc_extra = bytes((msg_cls.crc_extra,))
-
-    def pack(self, *values) -> bytes:
-        payload = (self._struct.pack(*values) + self._tail).rstrip(b"\0") or b"\0"  # MAVLink 2 truncation
-        codec = self._codec
-        seq = codec.seq
-        codec.seq = (seq + 1) & 0xFF
-        frame = bytes((mavlink.PROTOCOL_MARKER_V2, len(payload), 0, 0, seq)) + self._ids + payload
-        return frame + _crc16(frame[1:] + self._crc_extra).to_bytes(2, "little")
-
-
-def _crc16(data: bytes) -> int:
-    """CRC-16/MCRF4XX of MAVLink (fastcrc when pymavlink has it, else pymavlink's own)."""
-    if _mcrf4xx is not None:
-        return _mcrf4xx(data)
-    return mavlink.x25crc(data).crc
-
-
-_mcrf4xx = getattr(mavlink, "mcrf4xx", None)
 
 
 def _i16(v: float) -> int:

@@ -83,11 +83,30 @@ class Pacer:
     def reset_jitter(self) -> None:
         self._n_late = 0
 
+    def _recorded(self) -> np.ndarray:
+        """The recorded lateness values in wake-up order (the ring buffer unrolled)."""
+        n, cap = self._n_late, self._late_s.size
+        if n <= cap:
+            return self._late_s[:n]
+        k = n % cap
+        return np.concatenate((self._late_s[k:], self._late_s[:k]))
+
     def jitter_stats_s(self) -> dict:
-        """Lateness of the paced wake-ups over the recorded window: count, mean, p99, max (s)."""
-        n = min(self._n_late, self._late_s.size)
-        if n == 0:
-            return {"count": 0, "mean": 0.0, "p99": 0.0, "max": 0.0}
-        v = self._late_s[:n]
-        p99 = float(np.quantile(v, 0.99))
-        return {"count": n, "mean": float(v.mean()), "p99": p99, "max": float(v.max())}
+        """Lateness of the paced wake-ups over the recorded window: count, mean, p50, p99, max (s)."""
+        v = self._recorded()
+        if v.size == 0:
+            return {"count": 0, "mean": 0.0, "p50": 0.0, "p99": 0.0, "max": 0.0}
+        p50, p99 = (float(x) for x in np.quantile(v, (0.5, 0.99)))
+        return {"count": int(v.size), "mean": float(v.mean()), "p50": p50, "p99": p99, "max": float(v.max())}
+
+    def period_error_stats_s(self) -> dict:
+        """|period − nominal| between consecutive paced wake-ups: count, p50, p99, max (s).
+
+        Deadlines are exactly ``period_s / speed`` apart, so a period's error is the change in lateness from
+        one wake-up to the next (re-anchoring after a slip is not recorded as a wake-up)."""
+        v = self._recorded()
+        if v.size < 2:
+            return {"count": 0, "p50": 0.0, "p99": 0.0, "max": 0.0}
+        e = np.abs(np.diff(v))
+        p50, p99 = (float(x) for x in np.quantile(e, (0.5, 0.99)))
+        return {"count": int(e.size), "p50": p50, "p99": p99, "max": float(e.max())}

@@ -252,7 +252,7 @@ STATE = {
     "crashed": _bool,
     "link": lambda v: v in ("waiting", "free_run", "lockstep"),
 }
-MOTORS = {**COMMON, "motor_cmd_01": V4, "voltage_v": V4, "rotor_rad_s": V4}
+MOTORS = {**COMMON, "motor_cmd_01": V4, "voltage_v": V4, "rotor_rad_s": V4, "power_w": V4}
 CONTROL_ALWAYS = {
     **COMMON,
     "mode": _str,

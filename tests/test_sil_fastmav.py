@@ -1,0 +1,131 @@
+"""The HIL hot path's MAVLink framing (``quadsil_common.fastmav``, the simulator's answer decoder) against
+pymavlink, the reference: the same bytes out, the same messages in, and anything unusual left to pymavlink."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from autopilot.hil_link import HIL_FROM_SIMULATOR, HIL_NOT_FOR_CONTROL, HilLink
+from autopilot.links import decode_datagram
+from quadsil_common.fastmav import FrameDecoder, LazyFrame, pack_message
+from quadsil_common.mav import mavlink, new_codec
+from simulator.hil import Answer, fast_answer
+
+M = mavlink
+NAN = math.nan
+
+
+def _hil_messages(tx):
+    return [
+        tx.hil_sensor_encode(8, 0.1, -0.2, -9.8, 0.01, 0.02, -0.03, 0.2, 0.01, 0.4, 955.8, 0.0, 489.0, 11.8, 0x1FFF, 0),
+        tx.hil_gps_encode(8, 3, 473977418, 85455944, 488000, 100, 100, 10, -8, 7, 0, 65535, 10, 0, 0),
+        tx.hil_state_quaternion_encode(8, [0.9, 0.1, -0.2, 0.3], 0.1, 0.2, 0.3, 1, 2, 3, 4, 5, -6, 7, 7, 0, 0, -1000),
+        tx.odometry_encode(8, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED, 1.0, 2.0, -3.0, [1.0, 0.0, 0.0, 0.0],
+                           0.5, 0.0, -0.5, 0.01, 0.02, 0.03, [NAN] * 21, [NAN] * 21, 0, M.MAV_ESTIMATOR_TYPE_NAIVE,
+                           100),
+    ]
+
+
+def _same(a, b) -> bool:
+    def eq(x, y):
+        if isinstance(x, list):
+            return len(x) == len(y) and all(eq(u, v) for u, v in zip(x, y, strict=True))
+        return x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))
+
+    da, db = a.to_dict(), b.to_dict()
+    return (
+        type(a) is type(b)
+        and list(da) == list(db)
+        and all(eq(da[k], db[k]) for k in da)
+        and (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (b.get_srcSystem(), b.get_srcComponent(),
+                                                                        b.get_seq())
+        and bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+    )
+
+
+def test_decoder_returns_what_pymavlink_returns():
+    tx, rx = new_codec(3, M.MAV_COMP_ID_IMU), new_codec(1, 1)
+    frames = [m.pack(tx) for m in _hil_messages(tx)]
+    dec = FrameDecoder(HIL_FROM_SIMULATOR)
+    for data in [*frames, b"".join(frames)]:  # one a datagram, and a whole set in one (--batch-set)
+        fast, (ref, bad) = dec.decode(data), decode_datagram(rx, data)
+        assert bad == 0 and len(fast) == len(ref)
+        assert all(_same(f, r) for f, r in zip(fast, ref, strict=True))
+
+
+def test_lazy_frames_are_checked_at_once_and_built_on_demand():
+    tx, rx = new_codec(3, M.MAV_COMP_ID_IMU), new_codec(1, 1)
+    data = b"".join(m.pack(tx) for m in _hil_messages(tx))
+    out = FrameDecoder(HIL_FROM_SIMULATOR, lazy=HIL_NOT_FOR_CONTROL).decode(data)
+    ref, _ = decode_datagram(rx, data)
+    assert [type(m) is LazyFrame for m in out] == [False, True, True, False]
+    assert [m.get_msgId() for m in out] == [m.get_msgId() for m in ref]
+    assert _same(out[1].message(), ref[1]) and out[1].message() is out[1].message()
+    bad = bytearray(data)
+    bad[len(_hil_messages(tx)[0].pack(tx)) + 20] ^= 1  # inside the (lazy) HIL_GPS frame: its CRC fails now
+    assert FrameDecoder(HIL_FROM_SIMULATOR, lazy=HIL_NOT_FOR_CONTROL).decode(bytes(bad)) is None
+
+
+def test_anything_unusual_is_left_to_pymavlink():
+    tx = new_codec(3, M.MAV_COMP_ID_IMU)
+    good = _hil_messages(tx)[3].pack(tx)
+    corrupted = bytearray(good)
+    corrupted[-1] ^= 0xFF
+    signed = bytearray(good)
+    signed[2] = M.MAVLINK_IFLAG_SIGNED
+    dec = FrameDecoder(HIL_FROM_SIMULATOR)
+    for data in (
+        bytes(corrupted),  # CRC
+        good[:-3],  # truncated
+        good + b"\x00",  # trailing garbage
+        b"hello, not MAVLink",
+        tx.heartbeat_encode(2, 12, 0, 0, 3).pack(tx),  # valid, but not a HIL message
+        bytes(signed),
+        tx.heartbeat_encode(2, 12, 0, 0, 3).pack(tx, force_mavlink1=True),
+        b"",
+    ):
+        assert dec.decode(data) in (None, [])
+        assert fast_answer(data) is None
+
+
+def test_actuator_answer_packed_byte_identical_to_pymavlink_and_decoded_by_the_simulator():
+    link = HilLink(("127.0.0.1", 9), 1, M.MAV_COMP_ID_AUTOPILOT1)  # port 9 (discard): sends go nowhere
+    ref = new_codec(1, M.MAV_COMP_ID_AUTOPILOT1)
+    rx = new_codec(1, M.MAV_COMP_ID_IMU)
+    try:
+        for t, cmd, armed in ((0, [0.1, 0.2, 0.3, 0.4], True), (4000, [0.0] * 4, False),
+                              (2**40, [NAN, 1.5, -0.2, 0.25], True), (8000, [0.0] * 4, True)):
+            ref.seq = link.codec.seq
+            mode = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+            want = ref.hil_actuator_controls_encode(t, [float(c) for c in cmd] + [0.0] * 12, mode,
+                                                    M.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP).pack(ref)
+            link.answer(t, cmd, armed)
+            got = link.answers[t]
+            assert got == want
+            a = fast_answer(got)
+            (msg,), _ = decode_datagram(rx, got)
+            assert a == Answer.of(msg) or (math.isnan(a.controls[0]) and a[:3] == Answer.of(msg)[:3])
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("seq", [0, 77, 255])
+def test_pack_message_is_byte_identical_to_pymavlink(seq):
+    msgs = [
+        M.MAVLink_attitude_message(1234, 0.1, -0.2, 3.0, 0.01, 0.02, 0.03),
+        M.MAVLink_attitude_quaternion_message(1234, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4),
+        M.MAVLink_statustext_message(severity=6, text=b"Armed", id=0, chunk_seq=0),  # char field
+        M.MAVLink_param_value_message(b"MPC_XY_CRUISE", 0.7, M.MAV_PARAM_TYPE_REAL32, 100, 3),
+        M.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3),
+        M.MAVLink_command_ack_message(176, 0, 0, 0, 255, 190),  # extension fields
+        M.MAVLink_servo_output_raw_message(5, 0, *([1100] * 4 + [0] * 12)),
+        M.MAVLink_home_position_message(473977418, 85455944, 488000, 0.0, 0.0, 0.0, [1.0, 0, 0, 0], 0.0, 0.0, 0.0,
+                                        7),
+    ]
+    a, b = new_codec(1, 1), new_codec(1, 1)
+    for m in msgs:
+        a.seq = b.seq = seq
+        assert pack_message(m, a) == m.pack(b), m.get_type()
+        assert a.seq == seq  # like msg.pack: the link advances the sequence itself
