@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from autopilot import params as P
+from autopilot.control.nominal import NominalModel, steady_speed_rad_s
 from quadsil_common.mav import mavlink
 
 SEV_EMERGENCY = mavlink.MAV_SEVERITY_EMERGENCY
@@ -179,16 +180,12 @@ class BatteryModel:
 
     def __init__(self, nominal=None):
         if nominal is None:
-            from autopilot.control.nominal import NominalModel
-
             nominal = NominalModel()
         self.nominal = nominal
         self.state = BatteryState()
 
     def motor_current_a(self, cmd: float) -> float:
         """Steady current of one nominal motor (Eq. 12) at voltage ``cmd · v_max``: i = d ω² / K_M."""
-        from autopilot.control.nominal import steady_speed_rad_s
-
         n = self.nominal
         v = min(max(float(cmd), 0.0), 1.0) * n.v_max_v
         if v <= 0.0:

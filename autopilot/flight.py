@@ -455,15 +455,16 @@ class Flight:
         """One control period at simulated time ``now_s``: the motor command to send (4 values in 0..1)."""
         self.now_s = now_s
         c = self.commander
-        valid = meas is not None and all(bool(np.all(np.isfinite(a))) for a in meas)
+        valid = False
+        if meas is not None:
+            p, v = meas.p_ned_m.tolist(), meas.v_ned_m_s.tolist()
+            # finite iff every value is (a sum is NaN or inf as soon as one term is; one pass, plain floats)
+            valid = math.isfinite(
+                sum(p) + sum(v) + sum(meas.euler_rad.tolist()) + sum(meas.omega_frd_rad_s.tolist())
+            )
         if valid:
             self.meas = meas
-            self.snap = Snapshot(
-                tuple(float(v) for v in meas.p_ned_m),
-                tuple(float(v) for v in meas.v_ned_m_s),
-                float(meas.euler_rad[2]),
-                True,
-            )
+            self.snap = Snapshot(tuple(p), tuple(v), float(meas.euler_rad[2]), True)
         elif self.snap is not None:
             self.snap = self.snap._replace(valid=False)
         if self.snap is None:  # nothing known yet

@@ -148,7 +148,7 @@ class UdpLink:
     def destinations(self) -> list[Addr]:
         """Remotes and learned peers, each once (cached: telemetry asks for it with every message)."""
         d = self._destinations
-        if d is None or len(d) < len(self.peers):  # (``peers`` may also be edited from outside)
+        if d is None:
             seen = dict.fromkeys(self.remotes)
             seen.update(dict.fromkeys(self.peers))
             d = self._destinations = list(seen)

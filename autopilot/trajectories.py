@@ -13,7 +13,8 @@ LEG_S = 40.0
 
 def interval(t: float, a: float, b: float) -> float:
     """F(x, a, b) = (sign(x − a) − sign(x − b)) / 2, the paper's interval function (after Eq. 55)."""
-    return (np.sign(t - a) - np.sign(t - b)) / 2.0
+    x, y = t - a, t - b  # sign() by comparisons: np.sign on a Python float costs ~1 µs (same values)
+    return (((x > 0) - (x < 0)) - ((y > 0) - (y < 0))) / 2.0
 
 
 def square_profile(t_s: float, side_m: float = 20.0, speed_m_s: float = 0.5) -> tuple[float, float]:

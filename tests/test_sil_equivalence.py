@@ -18,7 +18,6 @@ disturbed flight amplified it. The autopilot now uses k·dt (``Vehicle.sim_secon
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from gcs_scripts.closed_loop import measurement_of, plant_param, run_case
 from simulator.scenario import Plant, load_scenario
@@ -82,5 +81,5 @@ def test_sil_case2_equals_the_offline_closed_loop_bit_for_bit(vehicle_factory, t
     k_e, r_dc, v_max = (plant_param(plant, k) for k in ("k_e", "r_dc", "v_max"))
     volts = rec["motor_cmd_01"] * v_max
     power = np.sum(volts * (volts - k_e * x[:, 13:17]), axis=1) / r_dc
-    assert float(np.sum(power) * DT_S) == pytest.approx(m.energy_j, rel=1e-12)  # summation order only
+    assert float(np.sum(power) * DT_S) == m.energy_j
     assert m.rms_pos_err_m < 0.5  # and it is a flight worth comparing: the tuned controller tracks

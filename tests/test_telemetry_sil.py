@@ -689,7 +689,8 @@ def test_router_restart_mid_flight(vehicle, router, session, flight_a, tmp_path)
 
     after = [(w, t, r) for w, t, r in watch.samples if w >= w_back]
     topics_back = {t for _, t, _ in after}
-    assert {"control", "state", "motors", "status", "mission"} <= topics_back
+    # the streams resume; `mission` is per event, so it shows up only if an item was reached after the restart
+    assert {"control", "state", "motors", "status"} <= topics_back
     alive_events = [(round(w - wall_stop, 2), t) for w, t, _ in watch.samples if t.startswith("alive")]
     print("alive events (wall s after the stop):", alive_events)
     # the tokens went with the router, and came back with the new one
