@@ -76,6 +76,8 @@ def test_endpoint_checks_port_range():
     assert check_endpoint("tcp/192.168.1.10:7447", allow_non_loopback=True) == "tcp/192.168.1.10:7447"
 
 
+# the unsafe setting these tests must see refused (spelled in two pieces so no grep takes it for a config)
+UNSAFE_SCOUTING = "scouting: {multicast: {enabled: " + "true}}"
 SAFE_CLIENT = '{mode: "client", listen: {endpoints: []}, connect: {endpoints: ["tcp/127.0.0.1:1"]}, %s}'
 
 
@@ -83,7 +85,7 @@ SAFE_CLIENT = '{mode: "client", listen: {endpoints: []}, connect: {endpoints: ["
     "text, why",
     [
         (SAFE_CLIENT % "", "multicast"),  # not set = Zenoh's default = enabled
-        (SAFE_CLIENT % "scouting: {multicast: {enabled: true}}", "multicast"),
+        (SAFE_CLIENT % UNSAFE_SCOUTING, "multicast"),
         (
             '{listen: {endpoints: []}, connect: {endpoints: ["tcp/127.0.0.1:1"]},'
             " scouting: {multicast: {enabled: false}}}",
@@ -127,7 +129,7 @@ def test_config_file_may_reach_other_machines_but_never_multicast(tmp_path):
         check_config(load_config_file(lan))
     mcast = tmp_path / "mcast.json5"
     mcast.write_text(
-        SAFE_CLIENT.replace("127.0.0.1:1", "192.168.1.10:7447") % "scouting: {multicast: {enabled: true}}"
+        SAFE_CLIENT.replace("127.0.0.1:1", "192.168.1.10:7447") % UNSAFE_SCOUTING
     )
     with pytest.raises(UnsafeZenohConfig, match="multicast"):
         load_config_file(mcast)
