@@ -106,8 +106,15 @@ class GcsClient:
 
     def connect(self, timeout_s: float = 40.0):
         """Wait for the vehicle's heartbeat (which also teaches pymavlink where to reply), then say hello."""
+        deadline = time.monotonic() + timeout_s
         hb = self.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, timeout_s)
         assert hb is not None, "no HEARTBEAT from the vehicle"
+        # with a simulator, wait until the vehicle has its first state (a mode): a cold start (JIT compile on a
+        # fresh clone) can serve heartbeats before the lockstep is up
+        while getattr(self, "expect_state", False) and hb.custom_mode == 0 and time.monotonic() < deadline:
+            self.heartbeat()
+            nxt = self.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, 2.0)
+            hb = nxt if nxt is not None else hb
         self.heartbeat()
         return hb
 
@@ -182,6 +189,7 @@ class VehicleProcs:
 
     def gcs(self, api: bool = False) -> GcsClient:
         c = GcsClient(self.api_remote if api else self.gcs_remote, target_system=self.sysid)
+        c.expect_state = self.sim is not None
         self.clients.append(c)
         return c
 
