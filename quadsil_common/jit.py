@@ -1,0 +1,37 @@
+"""Optional numba JIT shared by the simulator and the autopilot: hot steps compile to machine code; without numba
+the same code runs as Python. ``QUADSIL_NO_JIT=1`` (or numba's ``NUMBA_DISABLE_JIT=1``) runs plain Python.
+
+numba's on-disk cache (``cache=True``) is keyed on each function's own file only: a jitted function that calls one
+in another file keeps stale machine code after that file changes. So a package's cache is dropped whenever any of
+its sources changes (a digest of them is kept beside the cache).
+"""
+
+import hashlib
+import os
+from pathlib import Path
+
+
+def _drop_stale_cache(pkg: Path) -> None:
+    digest = hashlib.sha1(b"".join(p.read_bytes() for p in sorted(pkg.rglob("*.py")))).hexdigest()
+    stamp = pkg / "__pycache__" / "numba-sources.sha1"
+    try:
+        if stamp.exists() and stamp.read_text() == digest:
+            return
+        for cached in list(pkg.rglob("*.nbi")) + list(pkg.rglob("*.nbc")):
+            cached.unlink(missing_ok=True)
+        stamp.parent.mkdir(exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:  # read-only install: numba falls back to its own cache checks
+        pass
+
+
+def jit_for(package_file: str):
+    """(jit decorator, HAVE_JIT) for the package that contains ``package_file``."""
+    try:
+        if os.environ.get("QUADSIL_NO_JIT"):
+            raise ImportError
+        from numba import njit
+    except ImportError:  # pragma: no cover - exercised only without numba
+        return (lambda fn: fn), False
+    _drop_stale_cache(Path(package_file).resolve().parent)
+    return (lambda fn: njit(cache=True, fastmath=False)(fn)), True
