@@ -40,6 +40,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import numpy as np
+
 from autopilot import params as P
 from autopilot.control.nominal import NominalModel, steady_speed_rad_s
 from quadsil_common.mav import mavlink
@@ -184,6 +186,20 @@ class BatteryModel:
         self.nominal = nominal
         self.state = BatteryState()
 
+    def _motors_current_a(self, cmds) -> float:
+        """Σ motor_current_a over ``cmds``, the same arithmetic inlined (it runs every control step)."""
+        n = self.nominal
+        v_max, k_m, r, d = n.v_max_v, n.k_m_v_s, n.r_dc_ohm, n.d_nm_s2
+        a = n.k_e_v_s * k_m / r
+        aa, d4, d2 = a * a, 4.0 * d, 2.0 * d
+        total = 0
+        for cmd in cmds:
+            v = min(max(float(cmd), 0.0), 1.0) * v_max
+            if v > 0.0:
+                w = (-a + math.sqrt(aa + d4 * (k_m * v / r))) / d2
+                total += d * w * w / k_m
+        return total
+
     def motor_current_a(self, cmd: float) -> float:
         """Steady current of one nominal motor (Eq. 12) at voltage ``cmd · v_max``: i = d ω² / K_M."""
         n = self.nominal
@@ -195,7 +211,8 @@ class BatteryModel:
 
     def step(self, dt_s: float, motor_cmd, prm: Mapping[str, float]) -> BatteryState:
         s = self.state
-        i = prm["BAT_I_IDLE"] + sum(self.motor_current_a(c) for c in motor_cmd)
+        i = prm["BAT_I_IDLE"] + self._motors_current_a(motor_cmd.tolist() if type(motor_cmd) is np.ndarray
+                                                        else motor_cmd)
         s.current_a = i
         s.consumed_mah += i * dt_s / 3.6  # A·s → mAh
         s.remaining = max(0.0, 1.0 - s.consumed_mah / prm["BAT1_CAPACITY"])

@@ -18,19 +18,27 @@ and calls :meth:`HilLink.answer`. Rules:
 - time going backwards by more than the answer cache (a restarted simulator) is reported by
   :attr:`SensorFrame.restarted`.
 
-Hot path: the simulator's datagrams (the four HIL messages, one a datagram or a whole set in one) are decoded
-by :class:`~quadsil_common.fastmav.FrameDecoder` (precompiled structs, CRC checked, the same pymavlink message
-objects, ~2–4 µs a message instead of 10–16 µs); anything else goes through pymavlink. The answer is packed
-by a :class:`~quadsil_common.fastmav.FramePacker`, byte-identical to pymavlink's encoder.
+Hot path: the simulator's datagrams (the four HIL messages, one a datagram or a whole set in one) are
+CRC-checked by :class:`~quadsil_common.fastmav.FrameDecoder` and kept as frames; of HIL_SENSOR only
+``time_usec`` and ``id`` are unpacked, of ODOMETRY only its head (time .. body rates, an :class:`Odometry`),
+each with one precompiled struct. Full pymavlink message objects are built only when read (HIL_SENSOR,
+HIL_GPS, HIL_STATE_QUATERNION: telemetry, after the answer has gone out). Anything else goes through
+pymavlink. The answer is packed by a :class:`~quadsil_common.fastmav.FramePacker`, byte-identical to
+pymavlink's encoder.
 """
 
 from __future__ import annotations
 
 import errno
+import select
 import socket
+import struct
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
+from operator import itemgetter
+
+import numpy as np
 
 from autopilot.links import RECV_BYTES, Addr, decode_datagram
 from quadsil_common.fastmav import FrameDecoder, FramePacker, LazyFrame
@@ -58,15 +66,45 @@ HIL_NOT_FOR_CONTROL = (  # CRC-checked at once, built when first read (after the
     mavlink.MAVLink_hil_gps_message,
     mavlink.MAVLink_hil_state_quaternion_message,
 )
+HIL_KEPT_AS_FRAMES = HIL_NOT_FOR_CONTROL + (  # the control step reads a few fields of these straight off the frame
+    mavlink.MAVLink_hil_sensor_message,
+    mavlink.MAVLink_odometry_message,
+)
+# HIL_SENSOR: time_usec (offset 0) and the extension field id (offset 64, after 13 floats and fields_updated).
+_SENSOR_TIME_ID = struct.Struct("<Q56xB")
+# ODOMETRY's head in wire order: time_usec, x, y, z, q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed.
+_ODOMETRY_HEAD = struct.Struct("<Qfff4fffffff")
 
 
-@dataclass
+class Odometry(tuple):
+    """The head of an ODOMETRY message (frame LOCAL_NED, child frame LOCAL_NED: p and v NED, rates FRD), in
+    wire order — all the state source reads; attribute names as pymavlink's."""
+
+    __slots__ = ()
+    time_usec = property(itemgetter(0))
+    x = property(itemgetter(1))
+    y = property(itemgetter(2))
+    z = property(itemgetter(3))
+    q = property(itemgetter(slice(4, 8)))
+    vx = property(itemgetter(8))
+    vy = property(itemgetter(9))
+    vz = property(itemgetter(10))
+    rollspeed = property(itemgetter(11))
+    pitchspeed = property(itemgetter(12))
+    yawspeed = property(itemgetter(13))
+
+    @classmethod
+    def of_message(cls, m) -> Odometry:
+        return cls((m.time_usec, m.x, m.y, m.z, *m.q[:4], m.vx, m.vy, m.vz, m.rollspeed, m.pitchspeed, m.yawspeed))
+
+
+@dataclass(slots=True)
 class SensorFrame:
     """Everything needed for one control step at ``time_usec``."""
 
     time_usec: int
-    sensor: object  # HIL_SENSOR
-    odometry: object | None  # ODOMETRY of the same time_usec (or the newest, if stale)
+    sensor: object  # HIL_SENSOR: a pymavlink message, or a LazyFrame (``.message()`` builds it)
+    odometry: Odometry | None  # ODOMETRY of the same time_usec (or the newest, if stale)
     stale: bool = False
     restarted: bool = False
 
@@ -79,17 +117,23 @@ class HilLink:
         self.clock = clock
         self.codec = new_codec(sysid, compid)
         self.parser = new_codec(sysid, compid)
-        self._fast_rx = FrameDecoder(HIL_FROM_SIMULATOR, lazy=HIL_NOT_FOR_CONTROL)
+        self._fast_rx = FrameDecoder(HIL_FROM_SIMULATOR, lazy=HIL_KEPT_AS_FRAMES)
         self._p_actuators = FramePacker(mavlink.MAVLink_hil_actuator_controls_message, self.codec)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((sim_addr[0], 0))
+        # Connected: the kernel keeps only the simulator's datagrams, and a send skips the address lookup
+        # (~1 µs less on the lockstep's critical path). UDP connect sends nothing: the simulator may start later.
+        self.sock.connect(sim_addr)
         self.sock.setblocking(False)
+        self._poller = select.poll()
+        self._poller.register(self.sock, select.POLLIN)
         self.answers: OrderedDict[int, bytes] = OrderedDict()
         self.last_answered_usec = -1
         self.pending: object | None = None  # newest unanswered HIL_SENSOR
+        self.pending_usec = -1  # its time_usec
         self.pending_since_s = 0.0
-        self.odometry: dict[int, object] = {}  # time_usec -> ODOMETRY (a few)
+        self.odometry: dict[int, Odometry] = {}  # time_usec -> ODOMETRY (a few)
         self.latest_odometry = None
         self._latest_gps = None  # a message, or a LazyFrame until read
         self._latest_state_q = None
@@ -142,7 +186,7 @@ class HilLink:
 
     def _sendto(self, buf: bytes) -> None:
         try:
-            self.sock.sendto(buf, self.sim_addr)
+            self.sock.send(buf)
         except OSError:
             self.send_errors += 1  # simulator not up yet (ECONNREFUSED) or buffer full: it resends
 
@@ -162,7 +206,7 @@ class HilLink:
 
     def answer(self, time_usec: int, motor_cmd, armed: bool) -> None:
         """The one HIL_ACTUATOR_CONTROLS for HIL_SENSOR(time_usec): controls[0..3] = motors, LOCKSTEP flag."""
-        c0, c1, c2, c3 = (float(c) for c in motor_cmd[:4])
+        c0, c1, c2, c3 = motor_cmd.tolist()[:4] if type(motor_cmd) is np.ndarray else map(float, motor_cmd[:4])
         # Wire order of HIL_ACTUATOR_CONTROLS: time_usec, flags, controls[16], mode.
         buf = self._p_actuators.pack(
             time_usec, _LOCKSTEP, c0, c1, c2, c3, *_UNUSED_CONTROLS, _MODE_ARMED if armed else _MODE_DISARMED
@@ -171,9 +215,11 @@ class HilLink:
         self.answers[time_usec] = buf
         while len(self.answers) > ANSWER_CACHE:
             self.answers.popitem(last=False)
-        self.last_answered_usec = max(self.last_answered_usec, time_usec)
-        if self.pending is not None and self.pending.time_usec == time_usec:
+        if time_usec > self.last_answered_usec:
+            self.last_answered_usec = time_usec
+        if self.pending_usec == time_usec:
             self.pending = None
+            self.pending_usec = -1
         odometry = self.odometry
         if odometry:
             for t in [t for t in odometry if t <= time_usec]:
@@ -182,7 +228,11 @@ class HilLink:
     # --- receive --------------------------------------------------------------------------------------------
     def receive(self, max_datagrams: int = 512) -> None:
         """Drain the socket; resend cached answers at once; remember the newest pending HIL_SENSOR."""
-        for _ in range(max_datagrams):
+        more = self._poller.poll
+        for i in range(max_datagrams):
+            # Once a set is complete, look before reading again: a poll costs a third of the failing recvfrom.
+            if i and self.pending is not None and self.pending_usec in self.odometry and not more(0):
+                return
             try:
                 data, _addr = self.sock.recvfrom(RECV_BYTES)
             except BlockingIOError:
@@ -201,27 +251,35 @@ class HilLink:
     def _handle(self, m) -> None:
         mid = m.get_msgId()
         if mid == _MSG_HIL_SENSOR:
-            if getattr(m, "id", 0) != 0:
+            if type(m) is LazyFrame:
+                t, sensor_id = _SENSOR_TIME_ID.unpack_from(m.payload())
+            else:
+                t, sensor_id = int(m.time_usec), getattr(m, "id", 0)
+            if sensor_id != 0:
                 return  # secondary IMU instances do not clock the loop (PX4: id 0 only)
             self.sensors_received += 1
             now = self.last_sensor_wall_s = self.clock()
-            t = int(m.time_usec)
             cached = self.answers.get(t)
             if cached is not None:
                 self.resent_answers += 1
                 self._sendto(cached)
                 return
             if self.pending is not None:
-                if t <= self.pending.time_usec:
+                if t <= self.pending_usec:
                     return  # a resend of what is already pending
                 self.skipped += 1
             self.pending = m
+            self.pending_usec = t
             self.pending_since_s = now
         elif mid == _MSG_ODOMETRY:
-            t = int(m.time_usec)
-            self.latest_odometry = m
+            if type(m) is LazyFrame:
+                o = Odometry(_ODOMETRY_HEAD.unpack_from(m.payload()))
+            else:
+                o = Odometry.of_message(m)
+            t = o[0]
+            self.latest_odometry = o
             if t > self.last_answered_usec or t not in self.answers:
-                self.odometry[t] = m
+                self.odometry[t] = o
                 if len(self.odometry) > 8:
                     del self.odometry[min(self.odometry)]
         elif mid == _MSG_HIL_GPS:
@@ -234,7 +292,7 @@ class HilLink:
         m = self.pending
         if m is None:
             return None
-        t = int(m.time_usec)
+        t = self.pending_usec
         restarted = t < self.last_answered_usec and t not in self.answers
         odo = self.odometry.get(t)
         if odo is not None:

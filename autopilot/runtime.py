@@ -454,12 +454,8 @@ class Vehicle:
         meas = None
         if odo is not None:
             self.odometry = odo
-            meas = measurement_from_odometry(
-                (odo.x, odo.y, odo.z),
-                (odo.vx, odo.vy, odo.vz),
-                odo.q,
-                (odo.rollspeed, odo.pitchspeed, odo.yawspeed),
-            )
+            # Odometry in wire order: time, p[3], q[4], v[3], body rates[3].
+            meas = measurement_from_odometry(odo[1:4], odo[8:11], odo[4:8], odo[11:14])
         try:
             cmd = self.flight.step(t_s, meas, wall_s)
         except Exception:  # noqa: BLE001 - keep answering the simulator
@@ -528,6 +524,8 @@ class Vehicle:
         t = self.stream_clock.t
         cache: dict[int, object] | None = None  # one build per message and step, shared by both links
         for link in self.links:
+            if not link.destinations():
+                continue  # nobody to send to (e.g. --api-remote none and no peer yet): build nothing
             for mid in self._streams[link.name].due(t):
                 if cache is None:
                     cache = {}

@@ -22,13 +22,16 @@ def euler_from_quat_wxyz(w: float, x: float, y: float, z: float) -> tuple[float,
 
 
 def measurement_from_odometry(pos_ned_m, vel_ned_m_s, q_wxyz, rates_frd_rad_s) -> Measurement:
-    """Measurement from ODOMETRY fields (frame and child frame LOCAL_NED: p, v in NED; rates body FRD)."""
-    q = [float(v) for v in q_wxyz]
-    n = math.sqrt(sum(v * v for v in q))
-    q = [v / n for v in q]
-    return Measurement(
-        np.array(pos_ned_m, dtype=np.float64),
-        np.array(vel_ned_m_s, dtype=np.float64),
-        np.array(euler_from_quat_wxyz(*q), dtype=np.float64),
-        np.array(rates_frd_rad_s, dtype=np.float64),
-    )
+    """Measurement from ODOMETRY fields (frame and child frame LOCAL_NED: p, v in NED; rates body FRD).
+
+    The four arrays are views of one float64 array (one allocation: this runs on the lockstep's critical path).
+    """
+    w, x, y, z = float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    phi, theta, psi = euler_from_quat_wxyz(w / n, x / n, y / n, z / n)
+    p, v, r = pos_ned_m, vel_ned_m_s, rates_frd_rad_s
+    a = np.array(
+        (float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2]),
+         phi, theta, psi, float(r[0]), float(r[1]), float(r[2]))
+    ).reshape(4, 3)
+    return Measurement(a[0], a[1], a[2], a[3])

@@ -191,7 +191,7 @@ def test_killed_autopilot_is_detected_within_a_second(vehicle_factory):
 def test_the_step_that_disarms_sends_all_zero_controls():
     """Armed on the ground without a takeoff, the commander disarms inside a control step, after the flight
     computed its idle command: that step's HIL_ACTUATOR_CONTROLS must still be all zero (contracts.md)."""
-    from autopilot.hil_link import SensorFrame
+    from autopilot.hil_link import Odometry, SensorFrame
     from autopilot.runtime import Config, Vehicle
 
     sim_end = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -209,7 +209,7 @@ def test_the_step_that_disarms_sends_all_zero_controls():
             odo.time_usec = k * PERIOD_USEC
             if k == 10:
                 assert v.flight.arm(v.sim_time_s, force=True).ok
-            v.control_step(SensorFrame(k * PERIOD_USEC, None, odo), time.monotonic())
+            v.control_step(SensorFrame(k * PERIOD_USEC, None, Odometry.of_message(odo)), time.monotonic())
         rx = new_codec(1, M.MAV_COMP_ID_AUTOPILOT1)
         answers = []
         while True:

@@ -132,6 +132,10 @@ class StreamScheduler:
         self.interval_s: dict[int, float] = dict(self.defaults_s)
         self._next_k: dict[int, int] = {}  # index of the next due time on the stream's grid
         self.min_interval_s = min_interval_s
+        # Below this stream time nothing is due (a little before the earliest due time, so that the exact
+        # test in the loop decides near a boundary); most control steps are then answered without the loop.
+        self._quiet_until = -math.inf
+        self._last_t = -math.inf
 
     def set_interval_us(self, msg_id: int, interval_us: float) -> str | None:
         """SET_MESSAGE_INTERVAL: −1 disable, 0 default, > 0 interval. Returns a refusal reason or None."""
@@ -154,6 +158,7 @@ class StreamScheduler:
         else:
             return f"interval {interval_us:g} us invalid"
         self._next_k.pop(msg_id, None)
+        self._quiet_until = -math.inf
         return None
 
     def interval_us(self, msg_id: int) -> int:
@@ -163,16 +168,25 @@ class StreamScheduler:
         return -1 if msg_id in BUILDERS or msg_id == M.MAVLINK_MSG_ID_HEARTBEAT else 0
 
     def due(self, t_s: float) -> list[int]:
+        if self._last_t <= t_s < self._quiet_until:
+            self._last_t = t_s
+            return []
+        self._last_t = t_s
         out = []
+        quiet = math.inf
+        tol = self._TOL
+        next_k = self._next_k
         for mid, period in self.interval_s.items():
             x = t_s / period  # stream time in periods
-            k = self._next_k.get(mid)
+            k = next_k.get(mid)
             if k is None or x < k - 2:  # new, re-armed, or time went back: now, then a full period or more
                 out.append(mid)
-                self._next_k[mid] = math.ceil(x + 1.0 - self._TOL)
-            elif x >= k - self._TOL:  # due: the next grid point after now (no burst after a stall)
+                k = next_k[mid] = math.ceil(x + 1.0 - tol)
+            elif x >= k - tol:  # due: the next grid point after now (no burst after a stall)
                 out.append(mid)
-                self._next_k[mid] = math.floor(x + self._TOL) + 1
+                k = next_k[mid] = math.floor(x + tol) + 1
+            quiet = min(quiet, (k - 2.0 * tol) * period)
+        self._quiet_until = quiet
         return out
 
 
