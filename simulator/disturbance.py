@@ -5,8 +5,10 @@ A sample is drawn at every multiple of the hold period (default 10 ms) of simula
 next one, so the disturbance sequence, and the flight, do not depend on the physics step (which must divide
 the hold period).
 
-Random stream: per hold period one ``rng.standard_normal(6)`` = 3 force then 3 torque components, scaled by σ.
-An optional constant wind force (NED, N) is added to the force.
+Random stream: per hold period 6 standard normals = 3 force then 3 torque components, scaled by σ. They are
+drawn :data:`BLOCK_HOLDS` hold periods at a time (``rng.standard_normal((BLOCK_HOLDS, 6))``, the same numbers in
+the same order as one ``standard_normal(6)`` per period: numpy's Generator draws sequentially), so the Generator
+must be the disturbance's own. An optional constant wind force (NED, N) is added to the force.
 """
 
 import math
@@ -14,6 +16,7 @@ import math
 import numpy as np
 
 USEC_PER_S = 1_000_000
+BLOCK_HOLDS = 64  # hold periods drawn at once: one ~3 µs draw per period cost more than the physics it drives
 
 
 def usec_from_s(t_s: float, what: str) -> int:
@@ -59,6 +62,8 @@ class HeldGaussianDisturbance:
         self.force_ned_n = wind.copy()
         self.torque_frd_nm = np.zeros(3)
         self.next_draw_usec = 0  # the first sample covers [0, hold)
+        self._forces = self._torques = np.empty((0, 3))  # the drawn block, one row per hold period
+        self._row = 0
 
     def check_physics_step(self, dt_usec: int) -> None:
         """ValueError unless the physics step divides the hold period (the sequence must not depend on it)."""
@@ -71,7 +76,14 @@ class HeldGaussianDisturbance:
     def update(self, time_usec: int) -> None:
         """Draw the samples of all hold boundaries up to and including ``time_usec``."""
         while time_usec >= self.next_draw_usec:
-            z = self.rng.standard_normal(6)
-            self.force_ned_n = self.force_sigma_n * z[0:3] + self.wind_force_ned_n  # d_t (+ wind), Eq. (10)
-            self.torque_frd_nm = self.torque_sigma_nm * z[3:6]  # d_r, Eq. (11)
+            i = self._row
+            if i == len(self._forces):
+                z = self.rng.standard_normal((BLOCK_HOLDS, 6))
+                # Elementwise as per sample: the same float64 values as one period at a time.
+                self._forces = self.force_sigma_n * z[:, 0:3] + self.wind_force_ned_n  # d_t (+ wind), Eq. (10)
+                self._torques = self.torque_sigma_nm * z[:, 3:6]  # d_r, Eq. (11)
+                i = 0
+            self.force_ned_n = self._forces[i]  # rows of a block that is never written again
+            self.torque_frd_nm = self._torques[i]
+            self._row = i + 1
             self.next_draw_usec += self.hold_usec

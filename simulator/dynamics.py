@@ -314,6 +314,18 @@ def integrate_cmd(x, motor_cmd_01, f_ext_ned, tau_ext_frd, P, dt_s, n_steps, gro
 
 
 @jit
+def integrate_cmd_into(x, motor_cmd_01, f_ext_ned, tau_ext_frd, P, dt_s, n_steps, ground_z_ned_m, ground_on, out):
+    """:func:`integrate_cmd` with the new state written into ``out`` (which may be ``x``); returns the touchdown
+    speed. The same arithmetic; only no new array crosses into Python (boxing one costs ~0.4 µs a call)."""
+    xn, touchdown_speed_m_s = integrate_cmd(
+        x, motor_cmd_01, f_ext_ned, tau_ext_frd, P, dt_s, n_steps, ground_z_ned_m, ground_on
+    )
+    for i in range(N_STATE):
+        out[i] = xn[i]
+    return touchdown_speed_m_s
+
+
+@jit
 def specific_force_frd(x, volts, f_ext_ned, tau_ext_frd, P, ground_z_ned_m, ground_on):
     """What an ideal accelerometer measures, FRD, m/s²: ``R^T (v̇ − g e3)``; ≈ (0, 0, −g) in hover.
 
@@ -348,6 +360,24 @@ def truth_extras(x, motor_cmd_01, f_ext_ned, tau_ext_frd, P, ground_z_ned_m, gro
     out[3:6] = specific_force_frd(x, volts, f_ext_ned, tau_ext_frd, P, ground_z_ned_m, ground_on)
     out[6:10] = volts
     return out
+
+
+# Truth vector (float64[TRUTH_LEN], :func:`truth_into`): the state x[0:17] (layout above), then
+# the derived part of :func:`truth_extras`.
+TV_EULER = 17  # [17:20] ZYX Euler angles, rad
+TV_SPECIFIC_FORCE = 20  # [20:23] specific force FRD, m/s²
+TV_VOLTS = 23  # [23:27] applied motor voltages, V
+TRUTH_LEN = 27
+
+
+@jit
+def truth_into(x, motor_cmd_01, f_ext_ned, tau_ext_frd, P, ground_z_ned_m, ground_on, out):
+    """The truth vector (layout :data:`TRUTH_LEN`) written into ``out[0:27]``: ``x`` and :func:`truth_extras`."""
+    e = truth_extras(x, motor_cmd_01, f_ext_ned, tau_ext_frd, P, ground_z_ned_m, ground_on)
+    for i in range(N_STATE):
+        out[i] = x[i]
+    for i in range(10):
+        out[TV_EULER + i] = e[i]
 
 
 @jit

@@ -38,12 +38,16 @@ Datagrams that are not MAVLink (or fail their CRC) are counted as bad and ignore
 (HEARTBEAT, COMMAND_LONG, ...) only serve to learn the peer. The simulator never sends HEARTBEAT: it must not
 look like a vehicle. It speaks as system 1+N, component ``MAV_COMP_ID_IMU`` (200), as PX4's Gazebo plugin.
 
-Hot path (one exchange every control period, ~10 000 a wall second at 40× real time): frames are packed
-straight from values (:class:`~quadsil_common.fastmav.FramePacker`, byte-identical to pymavlink's codec) and
-the answer is decoded with a precompiled struct and its CRC checked (:func:`fast_answer`); anything unusual
-goes through pymavlink as before. While the autopilot answers fast, the wait polls (:data:`SPIN_S`). Timing
-counters per phase (physics, sensors, encoding, send, wait for the answer, decode, pacing) and, when paced,
-the drift of simulated time against wall time are kept in :class:`HilStats`.
+Hot path (one exchange every control period, ~10 000 a wall second at 40× real time): the plant writes its
+truth into a float64 vector (:meth:`~simulator.scenario.Plant.truth_into`), one jitted call
+(:func:`simulator.hil_frames.pack_set`) computes the IMU sample from it and writes the frames HIL_SENSOR,
+HIL_STATE_QUATERNION and ODOMETRY into a byte buffer, byte-identical to pymavlink's codec; HIL_GPS (10 Hz) is
+packed in Python (:class:`~quadsil_common.fastmav.FramePacker`). The answer is decoded with a precompiled
+struct and its CRC checked (:func:`fast_answer`); anything unusual goes through pymavlink as before. While the
+autopilot answers fast, the wait polls (:data:`SPIN_S`); work that can wait (the next block of IMU noise,
+telemetry) is done after the set is sent, while the autopilot computes. Timing counters per phase (physics,
+sensors, encoding, send, wait for the answer, decode, pacing) and, when paced, the drift of simulated time
+against wall time are kept in :class:`HilStats`.
 Telemetry leaves through an optional ``publish(topic, record)`` callable (``quadsil_common.telemetry``),
 decimated on simulated time; it must not block.
 """
@@ -65,17 +69,18 @@ from typing import NamedTuple
 import numpy as np
 
 from quadsil_common.fastmav import FRAME_OVERHEAD, HEADER_LEN_V2, MAGIC_V2, FramePacker, crc16
-from quadsil_common.geo import Origin, ned_to_geodetic
+from quadsil_common.geo import Origin
 from quadsil_common.mav import mavlink, new_codec
 from quadsil_common.ports import LOCALHOST
+from simulator.dynamics import TRUTH_LEN, TV_EULER, TV_SPECIFIC_FORCE, TV_VOLTS
+from simulator.hil_frames import SET_BUF_LEN, pack_set
 from simulator.pacing import Pacer
-from simulator.sensors import HIL_SENSOR_ALL_FIELDS, SensorModel
+from simulator.scenario import truth_of
+from simulator.sensors import GPS_NOISE_DRAWS, NOISE_DRAWS, SensorModel, gps_step
 
 SIM_COMPONENT_ID = mavlink.MAV_COMP_ID_IMU  # 200, not an autopilot (as PX4-SITL_gazebo's mavlink_interface)
 LOCKSTEP_MARKER = "lockstep established"  # printed once; the launcher waits for this text
 USEC_PER_S = 1_000_000
-G_MG = 9.80665 / 1000.0  # m/s² per milli-g (HIL_STATE_QUATERNION accelerations)
-NAN21 = [math.nan] * 21  # ODOMETRY covariances: NaN in the first element = unknown (MAVLink spec)
 _ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 _LOCKSTEP = mavlink.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 _MSG_ACTUATORS = mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
@@ -211,9 +216,12 @@ class HilStats:
     send_errors: int = 0
     lost: int = 0
     publish_errors: int = 0
-    physics_s: float = 0.0  # plant.advance + plant.truth
-    sensors_s: float = 0.0  # sensor models
-    encode_s: float = 0.0  # filling and packing the messages
+    physics_s: float = 0.0  # plant.advance + plant.truth_into
+    # The IMU model runs inside the jitted set encoder, so it counts as encode time; sensors_s is the sensor
+    # work outside it: GPS fixes (10 Hz) and the IMU noise block refills (done after the send, off the
+    # critical path).
+    sensors_s: float = 0.0
+    encode_s: float = 0.0  # IMU sample + packing of the set (one jitted call), HIL_GPS frame, datagrams
     send_s: float = 0.0  # sendto of the set (and resends)
     wait_s: float = 0.0  # waiting for the answer (lockstep) / polling (free-run), socket calls included
     decode_s: float = 0.0  # decoding received datagrams
@@ -340,7 +348,8 @@ def motor_cmd_from(msg) -> np.ndarray:
 class HilSimulator:
     """The simulator process's loop: a plant, its sensors and the HIL socket.
 
-    ``plant``: a :class:`simulator.scenario.Plant` (``time_usec``, ``advance(cmd, duration_s)``, ``truth()``).
+    ``plant``: a :class:`simulator.scenario.Plant` (``time_usec``, ``advance(cmd, duration_s)``,
+    ``truth_into(vector)``, ``x``, ``landed``, ``touchdown_speed_m_s``, ``crashed``).
     ``clock`` (wall, s) and ``sleep`` are injectable; ``publish(topic, record)`` is the telemetry hook;
     ``log(line)`` prints status lines.
     """
@@ -376,6 +385,7 @@ class HilSimulator:
         self.period_usec = config.period_usec
         self.period_s = self.period_usec / USEC_PER_S
         self.gps_period_usec = round(USEC_PER_S / config.gps_rate_hz)
+        self.gps_s = self.gps_period_usec / USEC_PER_S
         rate = config.publish_rate_hz
         self.publish_period_usec = round(USEC_PER_S / rate) if rate > 0 else 0
         self.pacer = Pacer(self.period_s, self._free_run_speed(), clock=clock, sleep=sleep)
@@ -429,70 +439,81 @@ class HilSimulator:
     # -- messages -----------------------------------------------------------------------------------------
 
     def _build_messages(self) -> None:
-        """One packer per message of the set: the hot path packs values straight into frames."""
+        """The buffers of the jitted set encoder; a packer for HIL_GPS (Python path, 10 Hz)."""
         tx = self.tx
-        self._p_sensor = FramePacker(mavlink.MAVLink_hil_sensor_message, tx)
         self._p_gps = FramePacker(mavlink.MAVLink_hil_gps_message, tx)
-        self._p_hsq = FramePacker(mavlink.MAVLink_hil_state_quaternion_message, tx)
-        # ODOMETRY: the varying head (time .. yawspeed); covariances and ids never change: packed once.
-        self._p_odom = FramePacker(
-            mavlink.MAVLink_odometry_message,
-            tx,
-            head_format="<Qfff4fffffff",
-            tail=struct.pack(
-                "<21f21fBBBBb",
-                *NAN21,
-                *NAN21,
-                mavlink.MAV_FRAME_LOCAL_NED,
-                mavlink.MAV_FRAME_LOCAL_NED,  # child frame = the velocity's frame (MAVLink spec): NED
-                0,  # reset_counter
-                mavlink.MAV_ESTIMATOR_TYPE_NAIVE,  # ground truth: no estimator behind it
-                100,  # quality %
-            ),
+        self._ids = (tx.srcSystem, tx.srcComponent)
+        self._tv = np.zeros(TRUTH_LEN)  # the plant's truth vector at the set's time (dynamics.truth_into)
+        self._buf = np.zeros(SET_BUF_LEN, dtype=np.uint8)  # HIL_SENSOR, HIL_STATE_QUATERNION, ODOMETRY frames
+        self._origin = np.array(self.cfg.origin, dtype=np.float64)  # lat_deg, lon_deg, alt_amsl_m
+        # Load (or compile) the jitted kernels now rather than on the first set, inside the timed loop: on
+        # copies and zero noise, so that no model state and no random number is used.
+        sm = self.sensors
+        pack_set(
+            self._buf, self._tv, sm.imu_state.copy(), np.zeros((1, NOISE_DRAWS)), 0, self.period_s, self._origin,
+            0, 0, 0, *self._ids,
         )
+        gps_step(self.gps_s, sm.gps_state.copy(), np.zeros(GPS_NOISE_DRAWS), self._tv, sm.gps_out.copy())
 
     def _make_set(self, tr) -> list[bytes]:
-        """Sensor models and packing of the set at ``tr.time_usec``."""
-        c0 = self.clock()
-        t_usec = tr.time_usec
-        p = tr.p_ned_m.tolist()
-        v = tr.v_ned_m_s.tolist()
-        q = tr.q_wxyz.tolist()
-        w = tr.omega_frd_rad_s.tolist()
-        f = tr.specific_force_frd_m_s2.tolist()
-        imu = self.sensors.imu(self.period_s, f, w, q, p)
-        gps = None
-        if t_usec >= self._next_gps_usec:
-            gps = self.sensors.gps(self.gps_period_usec / USEC_PER_S, p, v)
-            self._next_gps_usec += self.gps_period_usec
-            if self._next_gps_usec <= t_usec:  # after a jump in time: no burst of GPS fixes
-                self._next_gps_usec = t_usec + self.gps_period_usec
-        c1 = self.clock()
+        """The set of a :class:`~simulator.scenario.Truth` (the loop itself packs the plant's truth vector)."""
+        tv = self._tv
+        tv[0:3] = tr.p_ned_m
+        tv[3:6] = tr.v_ned_m_s
+        tv[6:10] = tr.q_wxyz
+        tv[10:13] = tr.omega_frd_rad_s
+        tv[13:17] = tr.rotor_rad_s
+        tv[TV_EULER : TV_EULER + 3] = tr.euler_rad
+        tv[TV_SPECIFIC_FORCE : TV_SPECIFIC_FORCE + 3] = tr.specific_force_frd_m_s2
+        tv[TV_VOLTS : TV_VOLTS + 4] = tr.motor_voltage_v
+        return self._pack_set(tr.time_usec)
 
-        # Values in each message's wire order (pymavlink's ordered_fieldnames).
-        out = [self._p_sensor.pack(t_usec, *imu, HIL_SENSOR_ALL_FIELDS, 0)]
-        if gps is not None:
-            g = gps
-            out.append(self._p_gps.pack(
-                t_usec, g.lat, g.lon, g.alt, g.eph, g.epv, g.vel, g.vn, g.ve, g.vd, g.cog, g.fix_type,
-                g.satellites_visible, 0, 0,  # id, yaw (0 = no heading)
-            ))
-        lat_deg, lon_deg, alt_m = ned_to_geodetic(self.cfg.origin, p[0], p[1], p[2])
-        speed_cm_s = min(65535, int(round(math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * 100.0)))
-        out.append(self._p_hsq.pack(
-            t_usec, *q, *w,
-            int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)), int(round(alt_m * 1000.0)),
-            _i16(v[0] * 100.0), _i16(v[1] * 100.0), _i16(v[2] * 100.0),
-            speed_cm_s, speed_cm_s,  # ind/true airspeed: no wind velocity field, airspeed = ground speed
-            _i16(f[0] / G_MG), _i16(f[1] / G_MG), _i16(f[2] / G_MG),  # specific force FRD, mG
-        ))
-        # Position and velocity NED (docs/contracts.md: the autopilot's state source), q, body rates.
-        out.append(self._p_odom.pack(t_usec, *p, *q, *v, *w))
+    def _pack_set(self, t_usec: int) -> list[bytes]:
+        """Sensor models and frames of the set at ``t_usec`` from the truth vector ``self._tv``."""
+        clock = self.clock
+        st = self.stats
+        sm = self.sensors
+        tv = self._tv
+        buf = self._buf
+        tx = self.tx
+        seq = tx.seq
+        sysid, compid = self._ids
+        if t_usec < self._next_gps_usec:
+            c0 = clock()
+            # One seq per frame in send order: HIL_SENSOR, HIL_STATE_QUATERNION, ODOMETRY.
+            e1, e2, n = pack_set(
+                buf, tv, sm.imu_state, sm.noise_block, sm.take_noise_row(), self.period_s, self._origin, t_usec,
+                seq, 0, sysid, compid,
+            )
+            tx.seq = (seq + 3) & 0xFF
+            if self.cfg.batch_set:
+                out = [buf[:n].tobytes()]
+            else:
+                out = [buf[:e1].tobytes(), buf[e1:e2].tobytes(), buf[e2:n].tobytes()]
+            st.encode_s += clock() - c0
+            return out
+        c0 = clock()
+        fix, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, sats = sm.gps_fix(self.gps_s, tv).tolist()
+        self._next_gps_usec += self.gps_period_usec
+        if self._next_gps_usec <= t_usec:  # after a jump in time: no burst of GPS fixes
+            self._next_gps_usec = t_usec + self.gps_period_usec
+        c1 = clock()
+        # HIL_SENSOR seq, HIL_GPS seq + 1, HIL_STATE_QUATERNION, ODOMETRY.
+        e1, e2, n = pack_set(
+            buf, tv, sm.imu_state, sm.noise_block, sm.take_noise_row(), self.period_s, self._origin, t_usec,
+            seq, 1, sysid, compid,
+        )
+        tx.seq = (seq + 1) & 0xFF
+        gps_frame = self._p_gps.pack(  # values in wire order (pymavlink's ordered_fieldnames)
+            t_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix, sats, 0, 0,  # id, yaw (0 = no heading)
+        )
+        tx.seq = (seq + 4) & 0xFF
         if self.cfg.batch_set:
-            out = [b"".join(out)]
-        c2 = self.clock()
-        self.stats.sensors_s += c1 - c0
-        self.stats.encode_s += c2 - c1
+            out = [buf[:e1].tobytes() + gps_frame + buf[e1:n].tobytes()]
+        else:
+            out = [buf[:e1].tobytes(), gps_frame, buf[e1:e2].tobytes(), buf[e2:n].tobytes()]
+        st.sensors_s += c1 - c0
+        st.encode_s += clock() - c1
         return out
 
     def _send_set(self) -> None:
@@ -786,7 +807,9 @@ class HilSimulator:
         paced = cfg.speed > 0
         speed = cfg.speed
         record = cfg.record
-        deferred = None  # (truth, command) of a step whose telemetry is still to publish
+        tv = self._tv
+        sensors = self.sensors
+        deferred = None  # (truth_of arguments, command) of a step whose telemetry is still to publish
         while True:
             if self._stop_reason is not None:
                 status = ExitStatus.STOPPED
@@ -795,15 +818,21 @@ class HilSimulator:
                 status = ExitStatus.DURATION_REACHED
                 break
             c0 = clock()
-            tr = plant.truth()
+            plant.truth_into(tv)
             st.physics_s += clock() - c0
-            t_usec = tr.time_usec
-            self._set = self._make_set(tr)
+            t_usec = plant.time_usec
+            self._set = self._pack_set(t_usec)
             if self.peer is not None:
                 self._send_set()
                 st.sets_sent += 1
-            if deferred is not None:  # the previous step's telemetry, while the autopilot computes
-                self._publish(*deferred)
+            # While the autopilot computes: the next block of IMU noise if this one is used up, and the
+            # previous step's telemetry.
+            if sensors.noise_used_up():
+                c0 = clock()
+                sensors.refill_noise()
+                st.sensors_s += clock() - c0
+            if deferred is not None:
+                self._publish(truth_of(*deferred[:5]), deferred[5])
                 deferred = None
             lockstep = self.mode is Mode.LOCKSTEP
             cmd = self._await_answer(t_usec) if lockstep else self._poll_free_run(t_usec)
@@ -826,7 +855,8 @@ class HilSimulator:
                 self._rec_x.append(plant.x.tobytes())
                 self._rec_cmd.append(cmd.tobytes())
             if self.publish is not None and self.publish_period_usec and t_usec >= self._next_publish_usec:
-                deferred = (tr, cmd)  # published once the next set is out: off the lockstep's critical path
+                # Published once the next set is out: off the lockstep's critical path (the Truth built then).
+                deferred = (t_usec, tv.copy(), plant.landed, plant.touchdown_speed_m_s, plant.crashed, cmd)
                 self._next_publish_usec += self.publish_period_usec
                 if self._next_publish_usec <= t_usec:
                     self._next_publish_usec = t_usec + self.publish_period_usec
@@ -841,7 +871,7 @@ class HilSimulator:
             if paced and self.mode is Mode.LOCKSTEP:
                 self._track_drift(c2, plant.time_usec, speed)
         if deferred is not None:
-            self._publish(*deferred)
+            self._publish(truth_of(*deferred[:5]), deferred[5])
         return self._finish(status)
 
     def _track_drift(self, wall_s: float, t_usec: int, speed: float) -> None:
@@ -865,6 +895,3 @@ class HilSimulator:
         st.pace_slips = self.pacer.slips
         return status
 
-
-def _i16(v: float) -> int:
-    return max(-32768, min(32767, int(round(v))))

@@ -231,7 +231,8 @@ def initial_state(s: Scenario) -> np.ndarray:
 
 
 class Truth(NamedTuple):
-    """Ground truth of the plant at ``time_usec`` (copies; arrays float64)."""
+    """Ground truth of the plant at ``time_usec`` (arrays float64, views of one private copy: never the plant's
+    own state)."""
 
     time_usec: int
     t_s: float
@@ -246,6 +247,27 @@ class Truth(NamedTuple):
     landed: bool
     touchdown_speed_m_s: float  # |v_ned| at the last touchdown, 0.0 if none yet
     crashed: bool
+
+
+def truth_of(time_usec: int, tv: np.ndarray, landed: bool, touchdown_speed_m_s: float, crashed: bool) -> Truth:
+    """The :class:`Truth` of a truth vector ``tv`` (:func:`simulator.dynamics.truth_into` layout; kept, not
+    copied) and the plant's flags at ``time_usec``."""
+    e, f, u = dyn.TV_EULER, dyn.TV_SPECIFIC_FORCE, dyn.TV_VOLTS
+    return Truth(
+        time_usec,
+        time_usec * 1e-6,
+        tv[0:3],
+        tv[3:6],
+        tv[6:10],
+        tv[e : e + 3],
+        tv[10:13],
+        tv[13:17],
+        tv[u : u + 4],
+        tv[f : f + 3],
+        landed,
+        touchdown_speed_m_s,
+        crashed,
+    )
 
 
 class Plant:
@@ -318,6 +340,7 @@ class Plant:
         dt_us = self.dt_usec
         t_us = self.time_usec
         x = self.x
+        x_new = None  # a fresh array (self.x is replaced, never changed in place), then updated in place
         touchdown = 0.0
         while n_left > 0:
             if t_us >= dist.next_draw_usec:
@@ -325,10 +348,13 @@ class Plant:
             n = (dist.next_draw_usec - t_us) // dt_us  # split the jitted call at the hold boundary
             if n > n_left:
                 n = n_left
-            x, s = dyn.integrate_cmd(
+            if x_new is None:
+                x_new = np.empty(dyn.N_STATE)
+            s = dyn.integrate_cmd_into(
                 x, cmd, dist.force_ned_n, dist.torque_frd_nm, self.P, self.dt_s, n,
-                self.ground_z_ned_m, self.ground_on,
+                self.ground_z_ned_m, self.ground_on, x_new,
             )
+            x = x_new
             if s > touchdown:
                 touchdown = s
             t_us += n * dt_us
@@ -340,27 +366,21 @@ class Plant:
             if touchdown > self.crash_speed_m_s:
                 self.crashed = True
 
+    def truth_into(self, out: np.ndarray) -> None:
+        """The truth vector now (float64, :data:`simulator.dynamics.TRUTH_LEN` values, layout of
+        :func:`simulator.dynamics.truth_into`) into ``out``: what :meth:`truth` holds, without building it
+        (the HIL hot path). The specific force uses the last motor command and the current disturbance."""
+        dist = self.disturbance
+        t_us = self.time_usec
+        if t_us >= dist.next_draw_usec:
+            dist.update(t_us)
+        dyn.truth_into(
+            self.x, self.motor_cmd_01, dist.force_ned_n, dist.torque_frd_nm, self.P,
+            self.ground_z_ned_m, self.ground_on, out,
+        )
+
     def truth(self) -> Truth:
         """Ground truth now; the specific force uses the last motor command and the current disturbance."""
-        dist = self.disturbance
-        dist.update(self.time_usec)
-        x = self.x.copy()
-        e = dyn.truth_extras(
-            x, self.motor_cmd_01, dist.force_ned_n, dist.torque_frd_nm, self.P,
-            self.ground_z_ned_m, self.ground_on,
-        )
-        return Truth(
-            self.time_usec,
-            self.time_usec * 1e-6,
-            x[0:3],
-            x[3:6],
-            x[6:10],
-            e[0:3],
-            x[10:13],
-            x[13:17],
-            e[6:10],
-            e[3:6],
-            self.landed,
-            self.touchdown_speed_m_s,
-            self.crashed,
-        )
+        tv = np.empty(dyn.TRUTH_LEN)
+        self.truth_into(tv)
+        return truth_of(self.time_usec, tv, self.landed, self.touchdown_speed_m_s, self.crashed)

@@ -56,8 +56,8 @@ def test_decode_datagram_good_bad_truncated_concatenated():
 
 
 def test_frame_packer_is_byte_identical_to_pymavlink():
-    """The fast packer against pymavlink's own pack(), trailing-zero truncation and sequence included."""
-    nan = math.nan
+    """The fast packer (HIL_GPS on the simulator's Python path) against pymavlink's own pack(), trailing-zero
+    truncation and sequence included. The jitted frames of the set: tests/test_sim_frames.py."""
     cases = [
         (mavlink.MAVLink_hil_sensor_message, "hil_sensor_encode",
          (123456, 0.1, -0.2, -9.8, 0.01, 0.02, -0.03, 0.2, 0.01, 0.4, 955.8, 0.0, 489.0, 11.8, 0x1FFF, 0)),
@@ -77,19 +77,6 @@ def test_frame_packer_is_byte_identical_to_pymavlink():
     fast_codec.seq = ref_codec.seq = 9
     packer = FramePacker(mavlink.MAVLink_hil_state_quaternion_message, fast_codec)
     assert packer.pack(7, *q, 0.1, 0.2, 0.3, 1, 2, 3, 4, 5, -6, 7, 7, 0, 0, -1000) == hsq.pack(ref_codec)
-    sim_sock = open_hil_socket(0)
-    try:
-        cfg = HilConfig(sysid=3)
-        sim = HilSimulator(Plant(load_scenario("ground")), SensorModel(sensor_rng(0)), sim_sock, cfg)
-        odo = ref_codec.odometry_encode(
-            8, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED, 1.0, 2.0, -3.0, q, 0.5, 0.0, -0.5,
-            0.01, 0.02, 0.03, [nan] * 21, [nan] * 21, 0, mavlink.MAV_ESTIMATOR_TYPE_NAIVE, 100,
-        )
-        sim.tx.seq = ref_codec.seq = 200
-        fast = sim._p_odom.pack(8, 1.0, 2.0, -3.0, *q, 0.5, 0.0, -0.5, 0.01, 0.02, 0.03)
-        assert fast == odo.pack(ref_codec)
-    finally:
-        sim_sock.close()
 
 
 def test_motor_cmd_armed_bit_nan_and_clipping():

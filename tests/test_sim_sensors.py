@@ -1,13 +1,15 @@
 """Sensor models: statistics at rest, ISA barometer, magnetometer rotated with the attitude, GPS geodesy round
-trip, seeded and separate random streams, truth never touched."""
+trip, the jitted kernels against the model's equations written out in Python, seeded and separate random streams
+(IMU and GPS independent of each other, block size irrelevant), truth never touched."""
 
 import math
 
 import numpy as np
 import pytest
 
-from quadsil_common.geo import Origin, geodetic_to_ned
+from quadsil_common.geo import Origin, geodetic_to_ned, ned_to_geodetic
 from simulator import dynamics as dyn
+from simulator import sensors
 from simulator.sensors import (
     COG_UNKNOWN,
     NO_NOISE,
@@ -21,6 +23,11 @@ from simulator.sensors import (
 G = 9.81
 DT_S = 0.004  # 250 Hz
 AT_REST = dict(specific_force_frd_m_s2=[0.0, 0.0, -G], omega_frd_rad_s=[0.0, 0.0, 0.0])
+
+
+def _plain(fn):
+    """The plain-Python function behind a jitted one (itself under QUADSIL_NO_JIT=1)."""
+    return getattr(fn, "py_func", fn)
 
 
 def _imu(model, q=(1.0, 0.0, 0.0, 0.0), p=(0.0, 0.0, 0.0), f=(0.0, 0.0, -G), w=(0.0, 0.0, 0.0)):
@@ -149,3 +156,107 @@ def test_rejects_bad_noise_and_rng():
         SensorNoise(baro_sigma_pa=-1.0)
     with pytest.raises(TypeError, match="Generator"):
         SensorModel(np.random.RandomState(0))
+
+
+# The models' equations, written out as plain Python scalars (the pre-jit implementation): the kernels must give
+# the same float64 values for the same normals.
+
+
+HOME = Origin()
+
+
+def _reference_imu(n, ba, bg, z, dt_s, f, w, q, p, mag=(0.21, 0.015, 0.43), alt0=HOME.alt_amsl_m):
+    sq = math.sqrt(dt_s)
+    inv_sq = 1.0 / sq
+    ka, wa = 1.0 - dt_s / n.accel_bias_tau_s, n.accel_random_walk_m_s3_rthz * sq
+    kg, wg = 1.0 - dt_s / n.gyro_bias_tau_s, n.gyro_random_walk_rad_s2_rthz * sq
+    for i in range(3):
+        ba[i] = ka * ba[i] + wa * z[i]
+        bg[i] = kg * bg[i] + wg * z[3 + i]
+    sa, sg, sm = n.accel_noise_density_m_s2_rthz * inv_sq, n.gyro_noise_density_rad_s_rthz * inv_sq, n.mag_sigma_gauss
+    qw, x, y, zq = q
+    mn, me, md = mag
+    mx = (1.0 - 2.0 * (y * y + zq * zq)) * mn + 2.0 * (x * y + qw * zq) * me + 2.0 * (x * zq - qw * y) * md
+    my = 2.0 * (x * y - qw * zq) * mn + (1.0 - 2.0 * (x * x + zq * zq)) * me + 2.0 * (y * zq + qw * x) * md
+    mz = 2.0 * (x * zq + qw * y) * mn + 2.0 * (y * zq - qw * x) * me + (1.0 - 2.0 * (x * x + y * y)) * md
+    alt = alt0 - p[2]
+    p_pa = 101325.0 * (1.0 - 0.0065 * alt / 288.15) ** 5.25588 + n.baro_sigma_pa * z[15]
+    return (
+        f[0] + ba[0] + sa * z[6], f[1] + ba[1] + sa * z[7], f[2] + ba[2] + sa * z[8],
+        w[0] + bg[0] + sg * z[9], w[1] + bg[1] + sg * z[10], w[2] + bg[2] + sg * z[11],
+        mx + sm * z[12], my + sm * z[13], mz + sm * z[14],
+        p_pa * 0.01, 0.0, 288.15 / 0.0065 * (1.0 - (p_pa / 101325.0) ** (1.0 / 5.25588)),
+        288.15 - 0.0065 * alt - 273.15,
+    )
+
+
+def _reference_gps(n, b, z, dt_s, p, v, origin=HOME):
+    sq = math.sqrt(dt_s)
+    walk = (n.gps_xy_random_walk_m_s_rthz,) * 2 + (n.gps_z_random_walk_m_s_rthz,)
+    pos_w = (n.gps_xy_noise_density_m_rthz,) * 2 + (n.gps_z_noise_density_m_rthz,)
+    vel_w = (n.gps_vxy_noise_density_m_s_rthz,) * 2 + (n.gps_vz_noise_density_m_s_rthz,)
+    for i in range(3):
+        b[i] = b[i] * (1.0 - dt_s / n.gps_bias_tau_s) + walk[i] * (sq * dt_s) * z[i]
+    pn = [p[i] + b[i] + pos_w[i] * sq * z[3 + i] for i in range(3)]
+    vn = [v[i] + vel_w[i] * sq * z[6 + i] for i in range(3)]
+    lat, lon, alt = ned_to_geodetic(origin, *pn)
+    gs = math.hypot(vn[0], vn[1])
+    cog = int(round(math.degrees(math.atan2(vn[1], vn[0])) * 100.0)) % 36000 if gs > 0.1 else COG_UNKNOWN
+    i16 = lambda x: max(-32768, min(32767, int(round(x))))  # noqa: E731
+    return (3, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), n.gps_eph_cm, n.gps_epv_cm,
+            min(65534, int(round(gs * 100.0))), i16(vn[0] * 100.0), i16(vn[1] * 100.0), i16(vn[2] * 100.0), cog,
+            n.gps_satellites)
+
+
+@pytest.mark.parametrize("py", [False, True], ids=["jit", "py_func"])
+def test_kernels_equal_the_model_equations(py, monkeypatch):
+    if py:
+        monkeypatch.setattr(sensors, "imu_step", _plain(sensors.imu_step))
+        monkeypatch.setattr(sensors, "gps_step", _plain(sensors.gps_step))
+    noise = SensorNoise(accel_turn_on_bias_m_s2=0.2, gyro_turn_on_bias_rad_s=0.01)
+    m = SensorModel(sensor_rng(11), noise)
+    ba, bg = m.accel_bias_m_s2.tolist(), m.gyro_bias_rad_s.tolist()
+    assert ba != [0.0] * 3 and bg != [0.0] * 3  # turn-on biases drawn
+    b_gps = [0.0] * 3
+    g = np.random.default_rng(12)
+    for k in range(400):
+        q = g.standard_normal(4)
+        q /= np.linalg.norm(q)
+        f, w, p = g.standard_normal(3) * 5.0, g.standard_normal(3), g.standard_normal(3) * 10.0 ** (k % 4)
+        v = g.standard_normal(3) * (k % 3 > 0)  # every third at rest: course unknown
+        m.refill_noise()  # where a block is used up: the next rows are then those the kernels take
+        z = m.noise_block[m.noise_row].tolist()
+        assert tuple(m.imu(DT_S, f, w, q, p)) == _reference_imu(noise, ba, bg, z, DT_S, f, w, q, p)
+        zg = m.gps_noise_block[m.gps_noise_row].tolist()
+        assert tuple(m.gps(0.1, p, v)) == _reference_gps(noise, b_gps, zg, 0.1, p, v)
+    assert m.accel_bias_m_s2.tolist() == ba and m.gps_bias_ned_m.tolist() == b_gps
+
+
+def test_imu_and_gps_streams_are_independent_of_each_other():
+    """Same seed: the IMU samples do not depend on how many GPS fixes were taken in between, nor the fixes on
+    the IMU rate (each draws from its own child of the seeded Generator)."""
+    a, b = SensorModel(sensor_rng(3)), SensorModel(sensor_rng(3))
+    imu_a = [_imu(a) for _ in range(600)]
+    gps_a = [a.gps(0.1, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)) for _ in range(20)]
+    imu_b, gps_b = [], []
+    for k in range(600):
+        imu_b.append(_imu(b))
+        if k % 10 == 0 and len(gps_b) < 20:
+            gps_b.append(b.gps(0.1, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0)))
+    assert imu_a == imu_b and gps_a == gps_b
+    assert isinstance(a.imu_rng, np.random.Generator) and isinstance(a.gps_rng, np.random.Generator)
+
+
+def test_noise_block_size_and_refill_time_change_nothing(monkeypatch):
+    a = SensorModel(sensor_rng(4))
+    ref = [_imu(a) for _ in range(700)] + [a.gps(0.1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)) for _ in range(150)]
+    monkeypatch.setattr(sensors, "NOISE_BLOCK_ROWS", 7)
+    monkeypatch.setattr(sensors, "GPS_BLOCK_ROWS", 3)
+    b = SensorModel(sensor_rng(4))
+    got = []
+    for _ in range(700):
+        got.append(_imu(b))
+        if b.noise_used_up():  # ahead of time, as the HIL loop does after a send
+            b.refill_noise()
+    got += [b.gps(0.1, (1.0, 2.0, 3.0), (0.0, 0.0, 0.0)) for _ in range(150)]
+    assert got == ref
