@@ -66,14 +66,18 @@ class GcsClient:
         )
         self.mav = self.conn.mav
         self.statustexts: list[str] = []
+        self.taps: list = []  # callables that see every received message (also those a wait skips)
 
     def close(self) -> None:
         self.conn.close()
 
     def recv(self, timeout_s: float = 0.1):
         m = self.conn.recv_match(blocking=True, timeout=timeout_s)
-        if m is not None and m.get_type() == "STATUSTEXT":
-            self.statustexts.append(m.text)
+        if m is not None:
+            if m.get_type() == "STATUSTEXT":
+                self.statustexts.append(m.text)
+            for tap in self.taps:
+                tap(m)
         return m
 
     def wait(self, types, cond=None, timeout_s: float = 5.0, from_vehicle: bool = True):

@@ -530,12 +530,15 @@ def test_command_int_takeoff_reposition_and_land_in_flight(gcs):
     one_ack(gcs, M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_ACCEPTED, window_s=0.05)
     assert vehicle_hb(gcs, lambda m: m.custom_mode == HOLD and armed(m), 20.0) is not None, "then Hold"
     x, y = latlon_e7(n0 + 3.0, e0)
-    gcs.command_int(M.MAV_CMD_DO_REPOSITION, REL6, 2.0, M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, NAN,
-                    x, y, 2.5)  # MAVSDK goto_location, relative frame
-    one_ack(gcs, M.MAV_CMD_DO_REPOSITION, M.MAV_RESULT_ACCEPTED, window_s=0.05)
-    outputs = []
-    pos = watch(gcs, settled_at(n0 + 3.0, e0, -2.5), 20.0,
-                on=lambda m: outputs.append(m) if m.get_type() == "NAV_CONTROLLER_OUTPUT" else None)
+    outputs = []  # from the command on: at --speed 0 most of the 3 m are flown while the ACK is awaited
+    gcs.taps.append(lambda m: outputs.append(m) if m.get_type() == "NAV_CONTROLLER_OUTPUT" else None)
+    try:
+        gcs.command_int(M.MAV_CMD_DO_REPOSITION, REL6, 2.0, M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, NAN,
+                        x, y, 2.5)  # MAVSDK goto_location, relative frame
+        one_ack(gcs, M.MAV_CMD_DO_REPOSITION, M.MAV_RESULT_ACCEPTED, window_s=0.05)
+        pos = watch(gcs, settled_at(n0 + 3.0, e0, -2.5), 20.0)
+    finally:
+        gcs.taps.clear()
     assert pos is not None, "flew to the reposition target"
     assert outputs and all(o.wp_dist <= 4 for o in outputs)
     assert any(abs(o.target_bearing) <= 10 and o.wp_dist >= 1 for o in outputs), "bearing north to the target"

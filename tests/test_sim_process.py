@@ -86,9 +86,13 @@ def test_lockstep_one_step_per_answer_and_armed_bit(start_sim, fake):
     # Armed, full command: it lifts off (NED z decreases).
     t = times[-1]
     z0 = None
+    resent = 0
     for i in range(250):
         s = ap.recv_set()
         t_next = s["HIL_SENSOR"].time_usec
+        if t_next == t:
+            resent += 1  # this test process answered later than the resend timeout (loaded machine): allowed
+            continue
         assert t_next == t + PERIOD_USEC  # exactly one control period per answered set
         t = t_next
         if z0 is None:
@@ -99,6 +103,7 @@ def test_lockstep_one_step_per_answer_and_armed_bit(start_sim, fake):
             assert ap.pending_sensor(0.01) is None
         ap.answer(t, (1.0,) * 4, armed=True)
     assert s["ODOMETRY"].z < -0.5
+    assert resent < 10
 
 
 def test_dropped_answer_is_resent_with_same_time(start_sim, fake):
@@ -184,7 +189,8 @@ def test_duration_then_exit(start_sim, fake):
 
 
 def test_speed_one_tracks_wall_clock(start_sim, fake):
-    """--speed 1: over 2 s of lockstep, simulated time stays within 1 % + 10 ms of wall time."""
+    """--speed 1: over 2 s of lockstep, simulated time stays within 50 ms of wall time (issue 3's tolerance), as
+    seen by this test's autopilot — which includes its own receive latency on a loaded 2-core machine."""
     sim = start_sim("--speed", "1")
     ap = _connect(sim, fake)
     ap.lockstep_steps(25)  # settle
@@ -197,11 +203,11 @@ def test_speed_one_tracks_wall_clock(start_sim, fake):
         t = s["HIL_SENSOR"].time_usec
         d_sim = (t - t_sim0) / 1e6
         d_wall = time.monotonic() - t_wall0
-        worst_s = max(worst_s, abs(d_sim - d_wall) - 0.01 * d_wall)
+        worst_s = max(worst_s, abs(d_sim - d_wall))
         ap.answer(t)
         if d_wall > 2.0:
             break
-    assert worst_s < 0.01, f"simulated time drifted from wall time by {worst_s * 1e3:.1f} ms beyond 1 %"
+    assert worst_s < 0.05, f"simulated time drifted from wall time by {worst_s * 1e3:.1f} ms"
     sim.proc.send_signal(signal.SIGTERM)
     assert sim.wait_exit() == 0
     assert "jitter p99" in sim.wait_for_line(SUMMARY)
