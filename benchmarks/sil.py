@@ -3,7 +3,8 @@
 Prints one ``name: value unit`` line per figure (DESIGN.md). Everything runs on free 127.0.0.1 ports and every
 process started here is stopped by its pid, also on failure.
 
-1. ``--speed 0`` (as fast as possible), 1 kHz physics, 250 Hz control: the paper's case study 2 (160 s,
+1. ``--speed 0`` (as fast as possible), 1 kHz physics, 250 Hz control, ``--repeat`` flights (default 3; the
+   median flight's figures, and the slowest and fastest real-time factor): the paper's case study 2 (160 s,
    ``paper`` scenario with drag and the random disturbances, adaptive controller, ``default`` gains) in bench
    mode (``--trajectory case2 --auto-arm``), started in lockstep at t = 0 (``--hold-start``), each HIL set as
    one datagram (``--batch-set``). Printed: the real-time factor (simulated seconds per wall second of the
@@ -199,12 +200,21 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--case-seconds", type=float, default=160.0, help="simulated seconds of case 2 at speed 0")
     ap.add_argument("--realtime-seconds", type=float, default=60.0, help="simulated seconds at --speed 1")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="flights of the speed-0 case (the figures of the median one; the spread is printed)")
     args = ap.parse_args([] if argv is None else argv)  # benchmarks.__main__ calls main() with its own argv
 
     n = args.case_seconds
-    sim, apst, wall = fly_pair(n, speed=0.0)
+    runs = [fly_pair(n, speed=0.0) for _ in range(max(1, args.repeat))]
+    runs.sort(key=lambda r: r[0]["real_time_factor"])
+    sim, apst, wall = runs[len(runs) // 2]
     print(f"sil_realtime_factor: {sim['real_time_factor']:.1f} x")
+    factors = [r[0]["real_time_factor"] for r in runs]
+    print(f"sil_realtime_factor_runs: {len(runs)} count")
+    print(f"sil_realtime_factor_min: {min(factors):.1f} x")
+    print(f"sil_realtime_factor_max: {max(factors):.1f} x")
     print(f"sil_case2_{n:g}s_wall: {sim['wall_s']:.2f} s")
+    print(f"sil_case2_{n:g}s_wall_max: {max(r[0]['wall_s'] for r in runs):.2f} s")
     print(f"sil_case2_{n:g}s_wall_with_startup: {wall:.2f} s")
     for k, v in exchange_split(sim, apst).items():
         print(f"sil_exchange_{k}: {v:.1f} us")
