@@ -17,7 +17,7 @@ import sys
 import time
 from dataclasses import dataclass
 
-from quadsil_common.fastmav import pack_message
+from quadsil_common.fastmav import FramePacker, pack_message
 from quadsil_common.mav import mavlink, new_codec
 from quadsil_common.ports import LOCALHOST
 
@@ -78,6 +78,7 @@ class UdpLink:
         self.sysid, self.compid = sysid, compid
         self.clock = clock
         self.codec = new_codec(sysid, compid)  # sender: one sequence counter per link
+        self._packers: dict[int, FramePacker] = {}  # send_wire's, per message id
         self.parser = new_codec(sysid, compid)
         self.remotes = list(remotes)
         self.peers: dict[Addr, Peer] = {}
@@ -165,6 +166,17 @@ class UdpLink:
         if to is not None:
             self._sendto(buf, to)
             return
+        for addr in self.destinations():
+            self._sendto(buf, addr)
+
+    def send_wire(self, cls, values: tuple) -> None:
+        """Send message class ``cls`` from its field values in wire order (arrays flattened) to every
+        destination: packed straight into the frame, the bytes ``cls(...).pack(codec)`` would make (links are
+        unsigned: quadsil implements no MAVLink signing)."""
+        p = self._packers.get(cls.id)
+        if p is None:
+            p = self._packers[cls.id] = FramePacker(cls, self.codec)
+        buf = p.pack(*values)  # counts codec.seq, as pack() does
         for addr in self.destinations():
             self._sendto(buf, addr)
 

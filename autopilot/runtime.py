@@ -196,7 +196,7 @@ class Vehicle:
         self._busy_s = 0.0
         self._load_t0 = clock()
         self.timing = _Timing()
-        self._outbox: deque = deque()  # (link, message) of telemetry streams built but not sent yet
+        self._outbox: deque = deque()  # (link, message or (class, wire values)) built, not sent yet
 
         self.params = P.ParamStore(P.default_table())
         self.params.set("MAV_SYS_ID", cfg.sysid, force=True)
@@ -523,6 +523,7 @@ class Vehicle:
         sends them (:meth:`_flush_streams`) in order, yielding to the simulator's next set."""
         t = self.stream_clock.t
         cache: dict[int, object] | None = None  # one build per message and step, shared by both links
+        wire = streams.WIRE
         for link in self.links:
             if not link.destinations():
                 continue  # nobody to send to (e.g. --api-remote none and no peer yet): build nothing
@@ -533,13 +534,14 @@ class Vehicle:
                     self._last_hb_wall = self.clock()
                 if mid not in cache:
                     try:
-                        cache[mid] = streams.build(self, mid)
+                        w = wire.get(mid)  # (class, wire values) for the hot streams, else a message
+                        cache[mid] = streams.build(self, mid) if w is None else (w[0], w[1](self))
                     except Exception:  # noqa: BLE001
                         self.errors += 1
                         cache[mid] = None
                         _log(f"building message {mid} failed:\n{traceback.format_exc()}")
                 msg = cache[mid]
-                if msg is not None:
+                if msg is not None and (type(msg) is not tuple or msg[1] is not None):
                     self._outbox.append((link, msg))
 
     def _flush_streams(self, hil_waiting=None) -> None:
@@ -551,7 +553,10 @@ class Vehicle:
             if hil_waiting is not None and len(out) < OUTBOX_MAX and hil_waiting():
                 return
             link, msg = out.popleft()
-            link.send(msg)
+            if type(msg) is tuple:
+                link.send_wire(*msg)
+            else:
+                link.send(msg)
 
     # --- housekeeping between control steps -----------------------------------------------------------------
     def service(self, wall_s: float) -> None:

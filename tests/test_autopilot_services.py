@@ -459,3 +459,29 @@ def test_same_rate_streams_fire_in_the_same_control_step():
     periodic = att_t[2:]
     assert set(periodic) <= set(att), "every periodic ATTITUDE_TARGET has its ATTITUDE"
     assert len(periodic) == 97 and all(b - a == 10 for a, b in zip(periodic, periodic[1:], strict=False))
+
+
+def test_wire_value_streams_send_the_bytes_of_their_messages():
+    """The hot streams go out packed from wire values (UdpLink.send_wire): same bytes as the message objects."""
+    from autopilot.hil_link import Odometry
+    from quadsil_common.fastmav import pack_message
+
+    v = _flying_vehicle()
+    v.odometry = Odometry((v.sim_time_usec, 0.0, 0.0, -1.0, 0.9, 0.1, -0.2, 0.3, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3))
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind((LOCAL, 0))
+    rx.settimeout(1.0)
+    link = UdpLink("api", (LOCAL, 0), [rx.getsockname()], 1, 1)
+    ref = new_codec(1, 1)
+    try:
+        assert set(streams.WIRE) == {M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                                     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT}
+        for _ in range(2):
+            for mid, (cls, wire) in streams.WIRE.items():
+                link.send_wire(cls, wire(v))
+                want = pack_message(streams.build(v, mid), ref)
+                ref.seq = (ref.seq + 1) % 256
+                assert rx.recv(512) == want, cls.msgname
+    finally:
+        link.close()
+        rx.close()

@@ -34,6 +34,7 @@ import numpy as np
 
 from autopilot.mission.protocol import mission_current_message
 from autopilot.services.identity import autopilot_version, heartbeat, protocol_version
+from quadsil_common.geo import ned_to_geodetic
 from quadsil_common.mav import mavlink
 
 M = mavlink
@@ -277,38 +278,90 @@ def gps_raw_int(v):
     )
 
 
-def attitude(v):
+# The 50 Hz streams of the API link (ATTITUDE, ATTITUDE_QUATERNION, GLOBAL_POSITION_INT, LOCAL_POSITION_NED)
+# are built as their field values in wire order (arrays flattened): the link packs those straight into a frame
+# (quadsil_common.fastmav.FramePacker, byte-identical to pymavlink) without a pymavlink object — at 40x real time
+# they are ~9 000 messages a wall second. The message-object builders wrap the same values (REQUEST_MESSAGE,
+# tests). For these four classes the wire order is the declaration order (asserted below).
+
+
+def attitude_wire(v) -> tuple | None:
     m = _meas(v)
     if m is None:
         return None
-    e, w = m.euler_rad, m.omega_frd_rad_s
-    return M.MAVLink_attitude_message(
-        time_boot_ms=_boot_ms(v),
-        roll=e[0],
-        pitch=e[1],
-        yaw=e[2],
-        rollspeed=w[0],
-        pitchspeed=w[1],
-        yawspeed=w[2],
-    )
+    r, p, y = m.euler_rad.tolist()
+    wx, wy, wz = m.omega_frd_rad_s.tolist()
+    return (_boot_ms(v), r, p, y, wx, wy, wz)
 
 
-def attitude_quaternion(v):
+def attitude_quaternion_wire(v) -> tuple | None:
     m, odo = _meas(v), v.odometry
     if m is None or odo is None:
         return None
-    w = m.omega_frd_rad_s
-    return M.MAVLink_attitude_quaternion_message(
-        time_boot_ms=_boot_ms(v),
-        q1=odo.q[0],
-        q2=odo.q[1],
-        q3=odo.q[2],
-        q4=odo.q[3],
-        rollspeed=w[0],
-        pitchspeed=w[1],
-        yawspeed=w[2],
-        repr_offset_q=[0.0] * 4,
+    q = odo.q
+    wx, wy, wz = m.omega_frd_rad_s.tolist()
+    return (_boot_ms(v), q[0], q[1], q[2], q[3], wx, wy, wz, 0.0, 0.0, 0.0, 0.0)  # repr_offset_q = 0
+
+
+def local_position_ned_wire(v) -> tuple | None:
+    m = _meas(v)
+    if m is None:
+        return None
+    x, y, z = m.p_ned_m.tolist()
+    vx, vy, vz = m.v_ned_m_s.tolist()
+    return (_boot_ms(v), x, y, z, vx, vy, vz)
+
+
+def global_position_int_wire(v) -> tuple | None:
+    m = _meas(v)
+    if m is None:
+        return None
+    f = v.flight
+    n, e, d = m.p_ned_m.tolist()
+    lat, lon, alt = ned_to_geodetic(f.origin, n, e, d)
+    rel = float(f.home_ned[2]) - d
+    vn, ve, vd = m.v_ned_m_s.tolist()
+    return (
+        _boot_ms(v),
+        int(round(lat * 1e7)),
+        int(round(lon * 1e7)),
+        int(round(alt * 1000)),
+        int(round(rel * 1000)),
+        int(round(vn * 100)),
+        int(round(ve * 100)),
+        int(round(vd * 100)),
+        _heading_cdeg(float(m.euler_rad[2])),
     )
+
+
+def _from_wire(cls):
+    """The message-object builder of a ``*_wire`` builder's class: arrays regrouped from the flat values."""
+    assert cls.fieldnames == cls.ordered_fieldnames, f"{cls.msgname}: wire order is not declaration order"
+    spans, pos = [], 0
+    for n in cls.lengths:
+        spans.append((pos, n))
+        pos += n
+
+    def make(values):
+        return cls(*(values[a] if n == 1 else list(values[a:a + n]) for a, n in spans))
+
+    return make
+
+
+_ATTITUDE = _from_wire(M.MAVLink_attitude_message)
+_ATTITUDE_Q = _from_wire(M.MAVLink_attitude_quaternion_message)
+_LOCAL_POSITION = _from_wire(M.MAVLink_local_position_ned_message)
+_GLOBAL_POSITION = _from_wire(M.MAVLink_global_position_int_message)
+
+
+def attitude(v):
+    w = attitude_wire(v)
+    return None if w is None else _ATTITUDE(w)
+
+
+def attitude_quaternion(v):
+    w = attitude_quaternion_wire(v)
+    return None if w is None else _ATTITUDE_Q(w)
 
 
 def quaternion_from_euler(phi: float, theta: float, psi: float) -> list[float]:
@@ -346,13 +399,8 @@ def attitude_target(v):
 
 
 def local_position_ned(v):
-    m = _meas(v)
-    if m is None:
-        return None
-    p, vel = m.p_ned_m, m.v_ned_m_s
-    return M.MAVLink_local_position_ned_message(
-        time_boot_ms=_boot_ms(v), x=p[0], y=p[1], z=p[2], vx=vel[0], vy=vel[1], vz=vel[2]
-    )
+    w = local_position_ned_wire(v)
+    return None if w is None else _LOCAL_POSITION(w)
 
 
 def _heading_cdeg(yaw_rad: float) -> int:
@@ -360,24 +408,8 @@ def _heading_cdeg(yaw_rad: float) -> int:
 
 
 def global_position_int(v):
-    m = _meas(v)
-    if m is None:
-        return None
-    f = v.flight
-    lat, lon, alt = f.ned_to_global(m.p_ned_m)
-    rel = float(f.home_ned[2] - m.p_ned_m[2])
-    vel = m.v_ned_m_s
-    return M.MAVLink_global_position_int_message(
-        time_boot_ms=_boot_ms(v),
-        lat=int(round(lat * 1e7)),
-        lon=int(round(lon * 1e7)),
-        alt=int(round(alt * 1000)),
-        relative_alt=int(round(rel * 1000)),
-        vx=int(round(vel[0] * 100)),
-        vy=int(round(vel[1] * 100)),
-        vz=int(round(vel[2] * 100)),
-        hdg=_heading_cdeg(m.euler_rad[2]),
-    )
+    w = global_position_int_wire(v)
+    return None if w is None else _GLOBAL_POSITION(w)
 
 
 def servo_output_raw(v):
@@ -648,6 +680,14 @@ BUILDERS: dict[int, Callable] = {
     M.MAVLINK_MSG_ID_ALTITUDE: altitude,
     M.MAVLINK_MSG_ID_ESTIMATOR_STATUS: estimator_status,
     M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: nav_controller_output,
+}
+
+# Streams with a wire-value builder: (message class, builder) — the link packs the values (see attitude_wire)
+WIRE: dict[int, tuple[type, Callable]] = {
+    M.MAVLINK_MSG_ID_ATTITUDE: (M.MAVLink_attitude_message, attitude_wire),
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: (M.MAVLink_attitude_quaternion_message, attitude_quaternion_wire),
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (M.MAVLink_local_position_ned_message, local_position_ned_wire),
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: (M.MAVLink_global_position_int_message, global_position_int_wire),
 }
 
 # Only on request (REQUEST_MESSAGE), never streamed
