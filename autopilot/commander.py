@@ -185,13 +185,13 @@ class BatteryModel:
             nominal = NominalModel()
         self.nominal = nominal
         self.state = BatteryState()
+        n = nominal
+        a = n.k_e_v_s * n.k_m_v_s / n.r_dc_ohm  # steady_speed_rad_s's terms, once
+        self._k = (n.v_max_v, n.k_m_v_s, n.r_dc_ohm, n.d_nm_s2, a, a * a, 4.0 * n.d_nm_s2, 2.0 * n.d_nm_s2)
 
     def _motors_current_a(self, cmds) -> float:
         """Σ motor_current_a over ``cmds``, the same arithmetic inlined (it runs every control step)."""
-        n = self.nominal
-        v_max, k_m, r, d = n.v_max_v, n.k_m_v_s, n.r_dc_ohm, n.d_nm_s2
-        a = n.k_e_v_s * k_m / r
-        aa, d4, d2 = a * a, 4.0 * d, 2.0 * d
+        v_max, k_m, r, d, a, aa, d4, d2 = self._k
         total = 0
         for cmd in cmds:
             v = min(max(float(cmd), 0.0), 1.0) * v_max
@@ -211,6 +211,8 @@ class BatteryModel:
 
     def step(self, dt_s: float, motor_cmd, prm: Mapping[str, float]) -> BatteryState:
         s = self.state
+        if type(prm) is P.ParamStore:
+            prm = prm.values  # its dict: seven look-ups a control step without the method calls
         i = prm["BAT_I_IDLE"] + self._motors_current_a(motor_cmd.tolist() if type(motor_cmd) is np.ndarray
                                                         else motor_cmd)
         s.current_a = i
