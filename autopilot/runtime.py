@@ -196,7 +196,7 @@ class Vehicle:
         self._busy_s = 0.0
         self._load_t0 = clock()
         self.timing = _Timing()
-        self._outbox: deque = deque()  # (link, message or (class, wire values)) built, not sent yet
+        self._outbox: deque = deque()  # (link, message or (class, wire values), addr or None = all): not sent yet
 
         self.params = P.ParamStore(P.default_table())
         self.params.set("MAV_SYS_ID", cfg.sysid, force=True)
@@ -279,16 +279,22 @@ class Vehicle:
         return self.flight.status()
 
     # --- sending --------------------------------------------------------------------------------------------
+    # Every message leaves its link in the order it was made: while telemetry waits in the outbox (the loop
+    # sends it between control steps), replies and events queue behind it — else a GCS would see, e.g., a
+    # MISSION_ITEM_REACHED before the position stream of the step that reached the item.
     def send(self, msg, link: UdpLink, addr: Addr | None) -> None:
-        link.send(msg, addr)
+        if self._outbox:
+            self._outbox.append((link, msg, addr))
+        else:
+            link.send(msg, addr)
 
     def broadcast(self, msg) -> None:
         for link in self.links:
-            link.send(msg)
+            self.send(msg, link, None)
 
     def _mission_send(self, msg, peer) -> None:
         link, addr = peer
-        link.send(msg, addr)
+        self.send(msg, link, addr)
 
     def say(self, severity: int, text: str) -> None:
         """STATUSTEXT on every link (chunked above 50 characters) and the same line on stderr."""
@@ -542,7 +548,7 @@ class Vehicle:
                         _log(f"building message {mid} failed:\n{traceback.format_exc()}")
                 msg = cache[mid]
                 if msg is not None and (type(msg) is not tuple or msg[1] is not None):
-                    self._outbox.append((link, msg))
+                    self._outbox.append((link, msg, None))
 
     def _flush_streams(self, hil_waiting=None) -> None:
         """Send the queued telemetry, oldest first; stop early when ``hil_waiting()`` says a HIL datagram
@@ -552,11 +558,11 @@ class Vehicle:
         while out:
             if hil_waiting is not None and len(out) < OUTBOX_MAX and hil_waiting():
                 return
-            link, msg = out.popleft()
+            link, msg, addr = out.popleft()
             if type(msg) is tuple:
                 link.send_wire(*msg)
             else:
-                link.send(msg)
+                link.send(msg, addr)
 
     # --- housekeeping between control steps -----------------------------------------------------------------
     def service(self, wall_s: float) -> None:

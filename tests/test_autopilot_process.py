@@ -553,8 +553,10 @@ def test_bench_trajectory_flight_equals_the_offline_closed_loop(vehicle_factory,
         gcs = v.gcs()
         gcs.connect()
         gcs.call(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 4000)
-        hb = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, 2.0)
-        assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == Mode.OFFBOARD.custom_mode
+        # armed in Offboard once the first state arrived (a first run after an edit compiles the JIT first)
+        hb = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1 and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED,
+                      15.0)
+        assert hb is not None and hb.custom_mode == Mode.OFFBOARD.custom_mode
         samples = gcs.collect("LOCAL_POSITION_NED", 2.0)
         assert len(samples) > 100
         if "lockstep established with" in v.sim_log.read_text() and " at t=0.000 s" in v.sim_log.read_text():

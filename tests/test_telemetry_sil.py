@@ -506,9 +506,14 @@ def test_liveliness_and_queryables(vehicle, session):
     assert params[0]["params"]["CTRL_TYPE"] == 0 and params[0]["params"]["MAV_SYS_ID"] == SYSID
     status = _get(session, "status")
     assert len(status) == 1 and not schema_problems(status[0], STATUS)
-    alive = [
-        str(r.ok.key_expr) for r in session.liveliness().get(f"quadsil/{SYSID}/alive", timeout=2.0) if r.ok
-    ]
+    deadline = time.monotonic() + 10.0
+    while True:  # tokens reach a new client through the router asynchronously: ask again until they are there
+        alive = [
+            str(r.ok.key_expr) for r in session.liveliness().get(f"quadsil/{SYSID}/alive", timeout=2.0) if r.ok
+        ]
+        if alive or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
     assert alive and set(alive) == {f"quadsil/{SYSID}/alive"}  # one token key per vehicle (both processes)
 
 
