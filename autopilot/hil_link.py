@@ -40,6 +40,7 @@ from operator import itemgetter
 
 import numpy as np
 
+from autopilot import hil_wire as W
 from autopilot.links import RECV_BYTES, Addr, decode_datagram
 from quadsil_common.fastmav import FrameDecoder, FramePacker, LazyFrame
 from quadsil_common.mav import mavlink, new_codec
@@ -118,6 +119,10 @@ class HilLink:
         self.codec = new_codec(sysid, compid)
         self.parser = new_codec(sysid, compid)
         self._fast_rx = FrameDecoder(HIL_FROM_SIMULATOR, lazy=HIL_KEPT_AS_FRAMES)
+        self._scan = W.HilScanner()
+        self._layout_sensor, self._layout_gps, self._layout_hsq = (
+            self._fast_rx.layout(cls) for cls in HIL_FROM_SIMULATOR[:3]
+        )
         self._p_actuators = FramePacker(mavlink.MAVLink_hil_actuator_controls_message, self.codec)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -241,12 +246,31 @@ class HilLink:
                 if e.errno != errno.ECONNREFUSED:
                     self.send_errors += 1
                 continue
+            found = self._scan(data)
+            if found != W.REFUSED:  # the simulator's HIL frames, CRC-checked and read in one jitted call
+                self._take(found, data)
+                continue
             msgs = self._fast_rx.decode(data)
             if msgs is None:  # not (only) the simulator's HIL messages: pymavlink, and count bad frames
                 msgs, bad = decode_datagram(self.parser, data)
                 self.bad_packets += bad
             for m in msgs:
                 self._handle(m)
+
+    def _take(self, found: int, data: bytes) -> None:
+        """What :class:`~autopilot.hil_wire.HilScanner` read of one datagram, in the simulator's set order."""
+        sc = self._scan
+        ints = sc.ints.tolist()
+        s = W.I_SPANS
+        if found & W.HAS_SENSOR:
+            sensor = LazyFrame(self._layout_sensor, data[ints[s] : ints[s + 1]])
+            self._on_sensor(ints[W.I_SENSOR_T], ints[W.I_SENSOR_ID], sensor)
+        if found & W.HAS_GPS:
+            self._latest_gps = LazyFrame(self._layout_gps, data[ints[s + 2] : ints[s + 3]])
+        if found & W.HAS_HSQ:
+            self._latest_state_q = LazyFrame(self._layout_hsq, data[ints[s + 4] : ints[s + 5]])
+        if found & W.HAS_ODOMETRY:
+            self._on_odometry(Odometry((ints[W.I_ODOM_T], *sc.floats.tolist())))
 
     def _handle(self, m) -> None:
         mid = m.get_msgId()
@@ -255,37 +279,43 @@ class HilLink:
                 t, sensor_id = _SENSOR_TIME_ID.unpack_from(m.payload())
             else:
                 t, sensor_id = int(m.time_usec), getattr(m, "id", 0)
-            if sensor_id != 0:
-                return  # secondary IMU instances do not clock the loop (PX4: id 0 only)
-            self.sensors_received += 1
-            now = self.last_sensor_wall_s = self.clock()
-            cached = self.answers.get(t)
-            if cached is not None:
-                self.resent_answers += 1
-                self._sendto(cached)
-                return
-            if self.pending is not None:
-                if t <= self.pending_usec:
-                    return  # a resend of what is already pending
-                self.skipped += 1
-            self.pending = m
-            self.pending_usec = t
-            self.pending_since_s = now
+            self._on_sensor(t, sensor_id, m)
         elif mid == _MSG_ODOMETRY:
             if type(m) is LazyFrame:
                 o = Odometry(_ODOMETRY_HEAD.unpack_from(m.payload()))
             else:
                 o = Odometry.of_message(m)
-            t = o[0]
-            self.latest_odometry = o
-            if t > self.last_answered_usec or t not in self.answers:
-                self.odometry[t] = o
-                if len(self.odometry) > 8:
-                    del self.odometry[min(self.odometry)]
+            self._on_odometry(o)
         elif mid == _MSG_HIL_GPS:
             self._latest_gps = m
         elif mid == _MSG_HIL_STATE_QUATERNION:
             self._latest_state_q = m
+
+    def _on_sensor(self, t: int, sensor_id: int, m) -> None:
+        if sensor_id != 0:
+            return  # secondary IMU instances do not clock the loop (PX4: id 0 only)
+        self.sensors_received += 1
+        now = self.last_sensor_wall_s = self.clock()
+        cached = self.answers.get(t)
+        if cached is not None:
+            self.resent_answers += 1
+            self._sendto(cached)
+            return
+        if self.pending is not None:
+            if t <= self.pending_usec:
+                return  # a resend of what is already pending
+            self.skipped += 1
+        self.pending = m
+        self.pending_usec = t
+        self.pending_since_s = now
+
+    def _on_odometry(self, o: Odometry) -> None:
+        t = o[0]
+        self.latest_odometry = o
+        if t > self.last_answered_usec or t not in self.answers:
+            self.odometry[t] = o
+            if len(self.odometry) > 8:
+                del self.odometry[min(self.odometry)]
 
     def poll(self) -> SensorFrame | None:
         """The frame to run the next control step on, if it is complete (or its ODOMETRY is overdue)."""

@@ -193,6 +193,10 @@ class FrameDecoder:
             if mid not in self._layouts:
                 raise ValueError(f"lazy message {mid} is not one of the decoded classes")
 
+    def layout(self, msg_cls) -> _Layout:
+        """How this decoder builds ``msg_cls`` (for a :class:`LazyFrame` of a frame checked elsewhere)."""
+        return self._layouts[msg_cls.id]
+
     def decode(self, data: bytes) -> list | None:
         """The messages of ``data`` in order, or None when pymavlink must parse it (see the module doc)."""
         n = len(data)

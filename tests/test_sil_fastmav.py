@@ -129,3 +129,110 @@ def test_pack_message_is_byte_identical_to_pymavlink(seq):
         a.seq = b.seq = seq
         assert pack_message(m, a) == m.pack(b), m.get_type()
         assert a.seq == seq  # like msg.pack: the link advances the sequence itself
+
+
+# --- the autopilot's jitted set reader (autopilot.hil_wire) ---------------------------------------------------
+
+_ODOM_HEAD = ("x", "y", "z", "q", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed")
+
+
+def _scan(data: bytes, python: bool):
+    import numpy as np
+
+    from autopilot import hil_wire as W
+
+    sc = W.HilScanner()
+    if not python:
+        return sc(data), sc
+    fn = getattr(W.scan, "py_func", W.scan)  # the same code as plain Python (QUADSIL_NO_JIT=1)
+    return fn(np.frombuffer(data, dtype=np.uint8), len(data), W.CRC_TABLE, sc.stage, sc.ints, sc.floats), sc
+
+
+@pytest.mark.parametrize("python", [False, True], ids=["jit", "python"])
+def test_hil_scan_reads_what_pymavlink_decodes(python):
+    from autopilot import hil_wire as W
+
+    tx, rx = new_codec(3, M.MAV_COMP_ID_IMU), new_codec(1, 1)
+    msgs = _hil_messages(tx)
+    msgs[0].id = 0
+    frames = [m.pack(tx) for m in msgs]
+    for data, bits in [
+        (b"".join(frames), W.HAS_SENSOR | W.HAS_GPS | W.HAS_HSQ | W.HAS_ODOMETRY),
+        (frames[0], W.HAS_SENSOR),
+        (frames[3], W.HAS_ODOMETRY),
+        (frames[0] + frames[3], W.HAS_SENSOR | W.HAS_ODOMETRY),
+    ]:
+        found, sc = _scan(data, python)
+        assert found == bits
+        ref, bad = decode_datagram(rx, data)
+        assert bad == 0
+        for k, m in enumerate(ref):
+            kind = [W.ID_SENSOR, W.ID_GPS, W.ID_HSQ, W.ID_ODOM].index(m.get_msgId())
+            a, b = sc.span(kind)
+            assert data[a:b] == bytes(m.get_msgbuf()), k
+            if kind == 0:
+                assert (sc.ints[W.I_SENSOR_T], sc.ints[W.I_SENSOR_ID]) == (m.time_usec, m.id)
+            if kind == 3:
+                assert sc.ints[W.I_ODOM_T] == m.time_usec
+                want = [v for f in _ODOM_HEAD for v in (getattr(m, f) if f == "q" else [getattr(m, f)])]
+                assert sc.floats.tolist() == want  # the float32 values, exactly
+
+
+@pytest.mark.parametrize("python", [False, True], ids=["jit", "python"])
+def test_hil_scan_restores_truncated_zeros_and_refuses_the_unusual(python):
+    from autopilot import hil_wire as W
+
+    tx = new_codec(3, M.MAV_COMP_ID_IMU)
+    # All-zero tails: MAVLink 2 cuts them (HIL_SENSOR id 0 and more; ODOMETRY with zero rates and covariances).
+    sensor = tx.hil_sensor_encode(2**40 + 8, 0.1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(tx)
+    odo = tx.odometry_encode(12, 0, 0, 1.5, 0, 0, [0.0] * 4, 0, 0, 0, 0, 0, 0, [0.0] * 21, [0.0] * 21, 0, 0, 0)
+    odo = odo.pack(tx)
+    assert sensor[1] < 65 and odo[1] < 60
+    found, sc = _scan(sensor + odo, python)
+    assert found == W.HAS_SENSOR | W.HAS_ODOMETRY
+    assert (sc.ints[W.I_SENSOR_T], sc.ints[W.I_SENSOR_ID], sc.ints[W.I_ODOM_T]) == (2**40 + 8, 0, 12)
+    assert sc.floats.tolist() == [1.5] + [0.0] * 12
+    second_imu = tx.hil_sensor_encode(8, *([0.5] * 13), 0x1FFF, 1).pack(tx)
+    assert _scan(second_imu, python)[1].ints[W.I_SENSOR_ID] == 1
+    good = b"".join(m.pack(tx) for m in _hil_messages(tx))
+    bad_crc = bytearray(good)
+    bad_crc[20] ^= 0x01
+    heartbeat = tx.heartbeat_encode(2, 12, 0, 0, 4).pack(tx)
+    signed = bytearray(sensor)
+    signed[2] = 1  # incompat flag: signed
+    v1 = tx.hil_sensor_encode(8, *([0.5] * 13), 0x1FFF, 0).pack(tx, force_mavlink1=True)
+    assert v1[0] == 0xFE
+    for data in [bytes(bad_crc), heartbeat, good + heartbeat, sensor + sensor, bytes(signed), good[:-1], b"\xfd",
+                 b"garbage", v1]:
+        assert _scan(data, python)[0] == W.REFUSED, data[:12]
+
+
+def test_hil_link_takes_the_scanned_set_as_pymavlink_would():
+    import socket
+
+    tx = new_codec(1, M.MAV_COMP_ID_IMU)
+    sim = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sim.bind(("127.0.0.1", 0))
+    link = HilLink(sim.getsockname(), 1, M.MAV_COMP_ID_AUTOPILOT1)
+    try:
+        msgs = _hil_messages(tx)
+        for m in msgs:
+            m.time_usec = 4000
+        data = b"".join(m.pack(tx) for m in msgs)
+        ref = decode_datagram(new_codec(1, 1), data)[0]  # what pymavlink reads of it (float32 values)
+        sim.sendto(data, link.sock.getsockname())
+        for _ in range(200):
+            link.receive()
+            frame = link.poll()
+            if frame is not None:
+                break
+        assert frame is not None and frame.time_usec == 4000 and not frame.stale
+        odo = ref[3]
+        assert tuple(frame.odometry) == (4000, *[v for f in _ODOM_HEAD
+                                                 for v in (getattr(odo, f) if f == "q" else [getattr(odo, f)])])
+        assert _same(frame.sensor.message(), ref[0])
+        assert _same(link.latest_gps, ref[1]) and _same(link.latest_state_q, ref[2])
+        assert link.bad_packets == 0
+    finally:
+        link.close()
+        sim.close()

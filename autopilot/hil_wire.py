@@ -1,0 +1,129 @@
+"""The simulator's HIL datagrams checked and read in one jitted call (the autopilot's side of the lockstep).
+
+:func:`scan` walks the back-to-back MAVLink 2 frames of one datagram, checks each frame's CRC-16/MCRF4XX (with
+the message's ``crc_extra``) and reads what the control step needs: HIL_SENSOR's ``time_usec`` and ``id``, and
+ODOMETRY's head (``time_usec``, position, quaternion, velocity, body rates) as the float32 values on the wire. It
+only accepts a datagram made of unsigned MAVLink 2 frames of the four HIL messages the simulator sends
+(HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY), at most one of each; anything else — another message, a
+signed or MAVLink 1 frame, a bad CRC, a truncated frame, garbage — returns :data:`REFUSED`, and the caller parses
+that datagram with :class:`~quadsil_common.fastmav.FrameDecoder` / pymavlink as before (same messages, same
+bad-packet accounting). Trailing zero bytes cut by MAVLink 2 truncation read as zeros, as pymavlink restores them.
+
+One Python → machine-code transition per datagram instead of a decoder loop, four CRC calls, four frame objects
+and two ``struct`` unpacks in Python: at 40× real time the autopilot reads ~10 000 sets a wall second.
+"""
+
+import numpy as np
+
+from autopilot._jit import jit
+from quadsil_common.mav import mavlink
+
+REFUSED = -1
+HAS_SENSOR, HAS_GPS, HAS_HSQ, HAS_ODOMETRY = 1, 2, 4, 8  # bits of scan()'s result
+# ints[]: what scan() found (time_usec as int64: exact), and where each frame lies in the datagram.
+I_SENSOR_T, I_SENSOR_ID, I_ODOM_T = 0, 1, 2
+I_SPANS = 3  # then (start, end) of HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY: 8 values
+N_INTS = I_SPANS + 8
+N_ODOM_FLOATS = 13  # x, y, z, q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed
+STAGE_LEN = 64  # ≥ the part of a payload read (HIL_SENSOR's 65th byte is read apart), a multiple of 8
+
+_IDS = (
+    mavlink.MAVLINK_MSG_ID_HIL_SENSOR,
+    mavlink.MAVLINK_MSG_ID_HIL_GPS,
+    mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY,
+)
+ID_SENSOR, ID_GPS, ID_HSQ, ID_ODOM = _IDS
+EXTRA_SENSOR = mavlink.MAVLink_hil_sensor_message.crc_extra
+EXTRA_GPS = mavlink.MAVLink_hil_gps_message.crc_extra
+EXTRA_HSQ = mavlink.MAVLink_hil_state_quaternion_message.crc_extra
+EXTRA_ODOM = mavlink.MAVLink_odometry_message.crc_extra
+SENSOR_ID_OFFSET = 64  # HIL_SENSOR.id (an extension field) after time_usec, 13 floats and fields_updated
+
+
+def _crc_table() -> np.ndarray:
+    """CRC-16/MCRF4XX byte table (X.25: reflected polynomial 0x8408): MAVLink's crc_accumulate."""
+    t = np.empty(256, dtype=np.uint16)
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = (c >> 1) ^ 0x8408 if c & 1 else c >> 1
+        t[i] = c
+    return t
+
+
+CRC_TABLE = _crc_table()
+
+
+@jit
+def scan(buf, n, table, stage, ints, floats):
+    """Check and read the HIL datagram ``buf[:n]`` (uint8); a bit set of HAS_* or REFUSED (module doc).
+
+    ``stage``: uint8[STAGE_LEN] scratch (8-aligned); ``ints``: int64[N_INTS]; ``floats``: float64[13] ← ODOMETRY.
+    """
+    found = 0
+    i = 0
+    while i < n:
+        if n - i < 12 or buf[i] != 0xFD or buf[i + 2] != 0:  # magic; incompat flags (signing) must be 0
+            return REFUSED
+        plen = np.int64(buf[i + 1])
+        end = i + 12 + plen
+        if end > n:
+            return REFUSED
+        msgid = np.int64(buf[i + 7]) | (np.int64(buf[i + 8]) << 8) | (np.int64(buf[i + 9]) << 16)
+        if msgid == ID_SENSOR:
+            bit, extra, k = HAS_SENSOR, EXTRA_SENSOR, 0
+        elif msgid == ID_GPS:
+            bit, extra, k = HAS_GPS, EXTRA_GPS, 1
+        elif msgid == ID_HSQ:
+            bit, extra, k = HAS_HSQ, EXTRA_HSQ, 2
+        elif msgid == ID_ODOM:
+            bit, extra, k = HAS_ODOMETRY, EXTRA_ODOM, 3
+        else:
+            return REFUSED
+        if found & bit:  # two of a kind in one datagram: the general path keeps their order
+            return REFUSED
+        crc = np.uint16(0xFFFF)
+        for j in range(i + 1, end - 2):
+            crc = (crc >> np.uint16(8)) ^ table[(crc ^ buf[j]) & np.uint16(0xFF)]
+        crc = (crc >> np.uint16(8)) ^ table[(crc ^ np.uint16(extra)) & np.uint16(0xFF)]
+        if crc != (np.uint16(buf[end - 2]) | (np.uint16(buf[end - 1]) << np.uint16(8))):
+            return REFUSED
+        found |= bit
+        ints[I_SPANS + 2 * k] = i
+        ints[I_SPANS + 2 * k + 1] = end
+        if bit == HAS_SENSOR or bit == HAS_ODOMETRY:
+            p = i + 10
+            m = plen if plen < STAGE_LEN else STAGE_LEN
+            for j in range(m):
+                stage[j] = buf[p + j]
+            for j in range(m, STAGE_LEN):
+                stage[j] = 0  # MAVLink 2 truncation: cut trailing zeros
+            t = stage[0:8].view(np.int64)[0]
+            if bit == HAS_SENSOR:
+                ints[I_SENSOR_T] = t
+                ints[I_SENSOR_ID] = buf[p + SENSOR_ID_OFFSET] if plen > SENSOR_ID_OFFSET else 0
+            else:
+                ints[I_ODOM_T] = t
+                f = stage[8:60].view(np.float32)
+                for j in range(N_ODOM_FLOATS):
+                    floats[j] = f[j]
+        i = end
+    return found
+
+
+class HilScanner:
+    """:func:`scan` with its scratch arrays: ``scanner(data)`` → result bits; ``ints`` / ``floats`` hold what
+    was read (valid for the bits set)."""
+
+    def __init__(self) -> None:
+        self.stage = np.zeros(STAGE_LEN, dtype=np.uint8)
+        self.ints = np.zeros(N_INTS, dtype=np.int64)
+        self.floats = np.zeros(N_ODOM_FLOATS, dtype=np.float64)
+
+    def __call__(self, data: bytes) -> int:
+        return scan(np.frombuffer(data, dtype=np.uint8), len(data), CRC_TABLE, self.stage, self.ints, self.floats)
+
+    def span(self, k: int) -> tuple[int, int]:
+        """(start, end) of frame kind ``k`` (0 HIL_SENSOR, 1 HIL_GPS, 2 HIL_STATE_QUATERNION, 3 ODOMETRY)."""
+        return int(self.ints[I_SPANS + 2 * k]), int(self.ints[I_SPANS + 2 * k + 1])
