@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from autopilot import hil_wire, trajectories
 from autopilot import params as P
-from autopilot import trajectories
 from autopilot.commander import ACCEPTED as CMD_ACCEPTED
 from autopilot.commander import SEV_INFO, Mode, denied
 from autopilot.flight import Flight, decode_position_target
@@ -54,7 +54,7 @@ from autopilot.mission.plan import MISSION, Plans
 from autopilot.services import identity, streams
 from autopilot.services.commands import CommandService
 from autopilot.services.parameters import ParamService
-from autopilot.state_source import measurement_from_odometry
+from autopilot.state_source import measurement_of_wire
 from quadsil_common.geo import Origin
 from quadsil_common.mav import mavlink
 
@@ -251,13 +251,15 @@ class Vehicle:
             self.params.set("CTRL_PRESET", P.PRESETS.index(self.cfg.preset), force=True)
 
     def warm_up(self) -> None:
-        """Compile the controller's jitted step now, not inside the first lockstep exchange."""
-        from autopilot.control.types import Reference, measurement
+        """Compile (or load) the jitted hot path now, not inside the first lockstep exchange: the HIL reader,
+        the state source and the controller's step."""
+        from autopilot.control.types import Reference
 
-        z = np.zeros(3)
+        hil_wire.HilScanner()(b"")
+        meas = measurement_of_wire((0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
         c = self.flight.controller
         c.reset()
-        c.step(measurement(z, z, z, z), Reference(np.array([0.0, 0.0, -1.0]), 0.0))
+        c.step(meas, Reference(np.array([0.0, 0.0, -1.0]), 0.0))
         c.reset()
 
     def _open_telemetry(self):
@@ -460,8 +462,7 @@ class Vehicle:
         meas = None
         if odo is not None:
             self.odometry = odo
-            # Odometry in wire order: time, p[3], q[4], v[3], body rates[3].
-            meas = measurement_from_odometry(odo[1:4], odo[8:11], odo[4:8], odo[11:14])
+            meas = measurement_of_wire(odo[1:])  # Odometry in wire order: time, then p, q, v, body rates
         try:
             cmd = self.flight.step(t_s, meas, wall_s)
         except Exception:  # noqa: BLE001 - keep answering the simulator

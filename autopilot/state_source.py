@@ -1,14 +1,15 @@
 """The autopilot's state source: ground truth from the simulator's ODOMETRY message (the documented default).
 
-One function turns the message's float32 fields into the controllers' :class:`Measurement`. The offline closed loop
-calls the same function on the plant state rounded to float32, so that a SIL flight and an in-process flight of the
-same seed see bit-identical measurements.
+One function turns the message's float32 fields into the controllers' :class:`Measurement` (a jitted kernel: the
+same machine code for both paths). The offline closed loop calls it on the plant state rounded to float32, so that a
+SIL flight and an in-process flight of the same seed see bit-identical measurements.
 """
 
 import math
 
 import numpy as np
 
+from autopilot._jit import jit
 from autopilot.control.types import Measurement
 
 
@@ -21,17 +22,33 @@ def euler_from_quat_wxyz(w: float, x: float, y: float, z: float) -> tuple[float,
     return phi, theta, psi
 
 
-def measurement_from_odometry(pos_ned_m, vel_ned_m_s, q_wxyz, rates_frd_rad_s) -> Measurement:
-    """Measurement from ODOMETRY fields (frame and child frame LOCAL_NED: p, v in NED; rates body FRD).
-
-    The four arrays are views of one float64 array (one allocation: this runs on the lockstep's critical path).
-    """
-    w, x, y, z = float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])
+@jit
+def _measurement_rows(src, out):
+    """``out`` (4×3) ← p, v, Θ (Eq. 3's ZYX angles of the normalised quaternion), Ω from the 13 ODOMETRY values
+    ``src`` = x, y, z, q[4] (w, x, y, z), vx, vy, vz, rollspeed, pitchspeed, yawspeed (float32 values)."""
+    w, x, y, z = src[3], src[4], src[5], src[6]
     n = math.sqrt(w * w + x * x + y * y + z * z)
-    phi, theta, psi = euler_from_quat_wxyz(w / n, x / n, y / n, z / n)
-    p, v, r = pos_ned_m, vel_ned_m_s, rates_frd_rad_s
-    a = np.array(
-        (float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2]),
-         phi, theta, psi, float(r[0]), float(r[1]), float(r[2]))
-    ).reshape(4, 3)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    out[0, 0], out[0, 1], out[0, 2] = src[0], src[1], src[2]
+    out[1, 0], out[1, 1], out[1, 2] = src[7], src[8], src[9]
+    out[2, 0] = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    out[2, 1] = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    out[2, 2] = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    out[3, 0], out[3, 1], out[3, 2] = src[10], src[11], src[12]
+
+
+def measurement_of_wire(values) -> Measurement:
+    """Measurement from ODOMETRY's head values in wire order after time_usec: x, y, z, q[4], vx, vy, vz,
+    rollspeed, pitchspeed, yawspeed (frame and child frame LOCAL_NED: p, v in NED; rates body FRD).
+
+    The four arrays are rows of one float64 array (one allocation: this runs on the lockstep's critical path).
+    """
+    a = np.empty((4, 3))
+    _measurement_rows(np.array(values, dtype=np.float64), a)
     return Measurement(a[0], a[1], a[2], a[3])
+
+
+def measurement_from_odometry(pos_ned_m, vel_ned_m_s, q_wxyz, rates_frd_rad_s) -> Measurement:
+    """Measurement from ODOMETRY fields by name (see :func:`measurement_of_wire`, which it calls)."""
+    p, v, q, r = pos_ned_m, vel_ned_m_s, q_wxyz, rates_frd_rad_s
+    return measurement_of_wire((p[0], p[1], p[2], q[0], q[1], q[2], q[3], v[0], v[1], v[2], r[0], r[1], r[2]))
