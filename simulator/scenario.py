@@ -5,7 +5,7 @@ A scenario is a TOML file; built-ins live in ``simulator/scenarios/`` and load b
 - ``paper``: the seed paper's Section 5 set-up: Table 2 vehicle with drag (Eqs. 53–54) and Gaussian
   disturbances, airborne in hover at the origin, ground disabled (the case studies start at z = 0 in flight).
 - ``ground``: the same vehicle landed at the origin with rotors stopped, ground plane at z_ned = 0.
-- ``payload_wind``: landed, mass +30 % and inertia +20 % over Table 2 (a payload the autopilot does not know
+- ``payload_wind``: airborne in hover, mass +30 % and inertia +20 % over Table 2 (a payload the autopilot does not know
   about), plus a steady wind force of (1.0, 0.5, 0.0) N NED (≈ 11 % of the payload vehicle's weight, i.e. a
   sustained tilt of ≈ 6°) on top of the paper's disturbances.
 
