@@ -113,12 +113,12 @@ class GcsClient:
         deadline = time.monotonic() + timeout_s
         hb = self.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, timeout_s)
         assert hb is not None, "no HEARTBEAT from the vehicle"
-        # with a simulator, wait until the vehicle has its first state (a mode): a cold start (JIT compile on a
-        # fresh clone) can serve heartbeats before the lockstep is up
-        while getattr(self, "expect_state", False) and hb.custom_mode == 0 and time.monotonic() < deadline:
+        # With a simulator, wait until the vehicle has its first state (ATTITUDE is only streamed then): the
+        # autopilot serves heartbeats while the simulator may still be starting (e.g. loading its JIT kernels).
+        if getattr(self, "expect_state", False):
             self.heartbeat()
-            nxt = self.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, 2.0)
-            hb = nxt if nxt is not None else hb
+            state = self.wait("ATTITUDE", None, max(deadline - time.monotonic(), 0.1))
+            assert state is not None, "the vehicle has no state from its simulator"
         self.heartbeat()
         return hb
 
