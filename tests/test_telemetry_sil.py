@@ -365,7 +365,10 @@ def test_state_records_follow_the_schema(flight_a):
     assert np.median(np.abs(dp_dt - v[1:-1])) < 1e-3  # m and m/s, same frame (central differences at 50 Hz)
     assert np.abs(dp_dt - v[1:-1]).max() < 0.5  # at the corners' accelerations
     assert -p[:, 2].min() == pytest.approx(SQUARE["altitude_m"] + SQUARE["size_m"], abs=0.3)  # NED: up is −z
-    assert {r["link"] for r in recs} == {"lockstep"}
+    links = [r["link"] for r in recs]
+    first = links.index("lockstep")  # before it, at most the simulator's free-run start (until the first answer)
+    assert set(links[:first]) <= {"free_run"} and set(links[first:]) == {"lockstep"}
+    assert first <= len(links) // 10  # the flight itself was flown in lockstep
 
 
 def test_motors_records_follow_the_schema(flight_a):
