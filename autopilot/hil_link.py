@@ -19,12 +19,11 @@ and calls :meth:`HilLink.answer`. Rules:
   :attr:`SensorFrame.restarted`.
 
 Hot path: the simulator's datagrams (the four HIL messages, one a datagram or a whole set in one) are
-CRC-checked by :class:`~quadsil_common.fastmav.FrameDecoder` and kept as frames; of HIL_SENSOR only
-``time_usec`` and ``id`` are unpacked, of ODOMETRY only its head (time .. body rates, an :class:`Odometry`),
-each with one precompiled struct. Full pymavlink message objects are built only when read (HIL_SENSOR,
-HIL_GPS, HIL_STATE_QUATERNION: telemetry, after the answer has gone out). Anything else goes through
-pymavlink. The answer is packed by a :class:`~quadsil_common.fastmav.FramePacker`, byte-identical to
-pymavlink's encoder.
+CRC-checked and read by one jitted call (:mod:`autopilot.hil_wire`): of HIL_SENSOR only ``time_usec`` and
+``id``, of ODOMETRY only its head (time .. body rates, an :class:`Odometry`). The frames are kept and full
+pymavlink message objects built only when read (HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION: telemetry, after
+the answer has gone out). Anything the scanner refuses goes through pymavlink. The answer is packed by a
+:class:`~quadsil_common.fastmav.FramePacker`, byte-identical to pymavlink's encoder.
 """
 
 from __future__ import annotations
@@ -32,7 +31,6 @@ from __future__ import annotations
 import errno
 import select
 import socket
-import struct
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -57,7 +55,7 @@ _MSG_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
 _MSG_ODOMETRY = mavlink.MAVLINK_MSG_ID_ODOMETRY
 _MSG_HIL_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
 _MSG_HIL_STATE_QUATERNION = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
-HIL_FROM_SIMULATOR = (  # what the simulator sends: decoded on the fast path
+HIL_FROM_SIMULATOR = (  # what the simulator sends (read by autopilot.hil_wire)
     mavlink.MAVLink_hil_sensor_message,
     mavlink.MAVLink_hil_gps_message,
     mavlink.MAVLink_hil_state_quaternion_message,
@@ -67,14 +65,6 @@ HIL_NOT_FOR_CONTROL = (  # CRC-checked at once, built when first read (after the
     mavlink.MAVLink_hil_gps_message,
     mavlink.MAVLink_hil_state_quaternion_message,
 )
-HIL_KEPT_AS_FRAMES = HIL_NOT_FOR_CONTROL + (  # the control step reads a few fields of these straight off the frame
-    mavlink.MAVLink_hil_sensor_message,
-    mavlink.MAVLink_odometry_message,
-)
-# HIL_SENSOR: time_usec (offset 0) and the extension field id (offset 64, after 13 floats and fields_updated).
-_SENSOR_TIME_ID = struct.Struct("<Q56xB")
-# ODOMETRY's head in wire order: time_usec, x, y, z, q[4], vx, vy, vz, rollspeed, pitchspeed, yawspeed.
-_ODOMETRY_HEAD = struct.Struct("<Qfff4fffffff")
 
 
 class Odometry(tuple):
@@ -118,11 +108,9 @@ class HilLink:
         self.clock = clock
         self.codec = new_codec(sysid, compid)
         self.parser = new_codec(sysid, compid)
-        self._fast_rx = FrameDecoder(HIL_FROM_SIMULATOR, lazy=HIL_KEPT_AS_FRAMES)
         self._scan = W.HilScanner()
-        self._layout_sensor, self._layout_gps, self._layout_hsq = (
-            self._fast_rx.layout(cls) for cls in HIL_FROM_SIMULATOR[:3]
-        )
+        frames = FrameDecoder(HIL_FROM_SIMULATOR)  # how to build the messages of the frames kept (LazyFrame)
+        self._layout_sensor, self._layout_gps, self._layout_hsq = (frames.layout(c) for c in HIL_FROM_SIMULATOR[:3])
         self._p_actuators = FramePacker(mavlink.MAVLink_hil_actuator_controls_message, self.codec)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -250,10 +238,8 @@ class HilLink:
             if found != W.REFUSED:  # the simulator's HIL frames, CRC-checked and read in one jitted call
                 self._take(found, data)
                 continue
-            msgs = self._fast_rx.decode(data)
-            if msgs is None:  # not (only) the simulator's HIL messages: pymavlink, and count bad frames
-                msgs, bad = decode_datagram(self.parser, data)
-                self.bad_packets += bad
+            msgs, bad = decode_datagram(self.parser, data)  # anything else: pymavlink, and count bad frames
+            self.bad_packets += bad
             for m in msgs:
                 self._handle(m)
 
@@ -273,19 +259,12 @@ class HilLink:
             self._on_odometry(Odometry((ints[W.I_ODOM_T], *sc.floats.tolist())))
 
     def _handle(self, m) -> None:
+        """A message pymavlink decoded (a datagram the scanner refused)."""
         mid = m.get_msgId()
         if mid == _MSG_HIL_SENSOR:
-            if type(m) is LazyFrame:
-                t, sensor_id = _SENSOR_TIME_ID.unpack_from(m.payload())
-            else:
-                t, sensor_id = int(m.time_usec), getattr(m, "id", 0)
-            self._on_sensor(t, sensor_id, m)
+            self._on_sensor(int(m.time_usec), getattr(m, "id", 0), m)
         elif mid == _MSG_ODOMETRY:
-            if type(m) is LazyFrame:
-                o = Odometry(_ODOMETRY_HEAD.unpack_from(m.payload()))
-            else:
-                o = Odometry.of_message(m)
-            self._on_odometry(o)
+            self._on_odometry(Odometry.of_message(m))
         elif mid == _MSG_HIL_GPS:
             self._latest_gps = m
         elif mid == _MSG_HIL_STATE_QUATERNION:

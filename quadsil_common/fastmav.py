@@ -145,16 +145,6 @@ class LazyFrame:
     def get_msgId(self) -> int:  # noqa: N802 - pymavlink's name
         return self._layout.msgid
 
-    def payload(self) -> bytes:
-        """The payload in wire order as pymavlink unpacks it: truncated trailing zeros restored, unknown
-        extension bytes cut (``msg_cls.unpacker`` applies; a prefix struct may ``unpack_from`` it)."""
-        p = self._frame[HEADER_LEN_V2:-CRC_LEN]
-        size = self._layout.size
-        n = len(p)
-        if n < size:
-            return p + bytes(size - n)
-        return p if n == size else p[:size]
-
     def message(self):
         if self._msg is None:
             self._msg = _build(self._layout, self._frame, 0, len(self._frame))
