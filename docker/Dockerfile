@@ -18,6 +18,6 @@ COPY quadsil_common quadsil_common
 COPY benchmarks benchmarks
 COPY tests tests
 COPY docs docs
-RUN make setup
+RUN make setup && .venv/bin/python -m gcs_scripts.jit_warm  # numba caches baked into the image
 
 CMD [".venv/bin/quadsil", "up", "--speed", "1"]
