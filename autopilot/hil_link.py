@@ -61,10 +61,6 @@ HIL_FROM_SIMULATOR = (  # what the simulator sends (read by autopilot.hil_wire)
     mavlink.MAVLink_hil_state_quaternion_message,
     mavlink.MAVLink_odometry_message,
 )
-HIL_NOT_FOR_CONTROL = (  # CRC-checked at once, built when first read (after the answer has gone out)
-    mavlink.MAVLink_hil_gps_message,
-    mavlink.MAVLink_hil_state_quaternion_message,
-)
 
 
 class Odometry(tuple):

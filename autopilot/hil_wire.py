@@ -1,13 +1,13 @@
 """The simulator's HIL datagrams checked and read in one jitted call (the autopilot's side of the lockstep).
 
-:func:`scan` walks the back-to-back MAVLink 2 frames of one datagram, checks each frame's CRC-16/MCRF4XX (with
-the message's ``crc_extra``) and reads what the control step needs: HIL_SENSOR's ``time_usec`` and ``id``, and
-ODOMETRY's head (``time_usec``, position, quaternion, velocity, body rates) as the float32 values on the wire. It
-only accepts a datagram made of unsigned MAVLink 2 frames of the four HIL messages the simulator sends
-(HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY), at most one of each; anything else — another message, a
-signed or MAVLink 1 frame, a bad CRC, a truncated frame, garbage — returns :data:`REFUSED`, and the caller parses
-that datagram with :class:`~quadsil_common.fastmav.FrameDecoder` / pymavlink as before (same messages, same
-bad-packet accounting). Trailing zero bytes cut by MAVLink 2 truncation read as zeros, as pymavlink restores them.
+:func:`scan` walks the back-to-back MAVLink 2 frames of one datagram, checks each frame's CRC-16/MCRF4XX with the
+message's ``crc_extra`` (:mod:`quadsil_common.mavcrc`, as the simulator's encoder) and reads what the control step
+needs: HIL_SENSOR's ``time_usec`` and ``id``, and ODOMETRY's head (``time_usec``, position, quaternion, velocity,
+body rates) as the float32 values on the wire. It only accepts a datagram made of unsigned MAVLink 2 frames of the
+four HIL messages the simulator sends (HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, ODOMETRY), at most one of each;
+anything else — another message, a signed or MAVLink 1 frame, a bad CRC, a truncated frame, garbage — returns
+:data:`REFUSED`, and the caller parses that datagram with pymavlink as before (same messages, same bad-packet
+accounting). Trailing zero bytes cut by MAVLink 2 truncation read as zeros, as pymavlink restores them.
 
 One Python → machine-code transition per datagram instead of a decoder loop, four CRC calls, four frame objects
 and two ``struct`` unpacks in Python: at 40× real time the autopilot reads ~10 000 sets a wall second.
@@ -17,6 +17,7 @@ import numpy as np
 
 from autopilot._jit import jit
 from quadsil_common.mav import mavlink
+from quadsil_common.mavcrc import crc_mcrf4xx
 
 REFUSED = -1
 HAS_SENSOR, HAS_GPS, HAS_HSQ, HAS_ODOMETRY = 1, 2, 4, 8  # bits of scan()'s result
@@ -41,22 +42,8 @@ EXTRA_ODOM = mavlink.MAVLink_odometry_message.crc_extra
 SENSOR_ID_OFFSET = 64  # HIL_SENSOR.id (an extension field) after time_usec, 13 floats and fields_updated
 
 
-def _crc_table() -> np.ndarray:
-    """CRC-16/MCRF4XX byte table (X.25: reflected polynomial 0x8408): MAVLink's crc_accumulate."""
-    t = np.empty(256, dtype=np.uint16)
-    for i in range(256):
-        c = i
-        for _ in range(8):
-            c = (c >> 1) ^ 0x8408 if c & 1 else c >> 1
-        t[i] = c
-    return t
-
-
-CRC_TABLE = _crc_table()
-
-
 @jit
-def scan(buf, n, table, stage, ints, floats):
+def scan(buf, n, stage, ints, floats):
     """Check and read the HIL datagram ``buf[:n]`` (uint8); a bit set of HAS_* or REFUSED (module doc).
 
     ``stage``: uint8[STAGE_LEN] scratch (8-aligned); ``ints``: int64[N_INTS]; ``floats``: float64[13] ← ODOMETRY.
@@ -83,11 +70,7 @@ def scan(buf, n, table, stage, ints, floats):
             return REFUSED
         if found & bit:  # two of a kind in one datagram: the general path keeps their order
             return REFUSED
-        crc = np.uint16(0xFFFF)
-        for j in range(i + 1, end - 2):
-            crc = (crc >> np.uint16(8)) ^ table[(crc ^ buf[j]) & np.uint16(0xFF)]
-        crc = (crc >> np.uint16(8)) ^ table[(crc ^ np.uint16(extra)) & np.uint16(0xFF)]
-        if crc != (np.uint16(buf[end - 2]) | (np.uint16(buf[end - 1]) << np.uint16(8))):
+        if crc_mcrf4xx(buf, i + 1, end - 2, extra) != (np.int64(buf[end - 2]) | (np.int64(buf[end - 1]) << 8)):
             return REFUSED
         found |= bit
         ints[I_SPANS + 2 * k] = i
@@ -122,7 +105,7 @@ class HilScanner:
         self.floats = np.zeros(N_ODOM_FLOATS, dtype=np.float64)
 
     def __call__(self, data: bytes) -> int:
-        return scan(np.frombuffer(data, dtype=np.uint8), len(data), CRC_TABLE, self.stage, self.ints, self.floats)
+        return scan(np.frombuffer(data, dtype=np.uint8), len(data), self.stage, self.ints, self.floats)
 
     def span(self, k: int) -> tuple[int, int]:
         """(start, end) of frame kind ``k`` (0 HIL_SENSOR, 1 HIL_GPS, 2 HIL_STATE_QUATERNION, 3 ODOMETRY)."""

@@ -251,16 +251,9 @@ class Vehicle:
             self.params.set("CTRL_PRESET", P.PRESETS.index(self.cfg.preset), force=True)
 
     def warm_up(self) -> None:
-        """Compile (or load) the jitted hot path now, not inside the first lockstep exchange: the HIL reader,
-        the state source and the controller's step."""
-        from autopilot.control.types import Reference
-
-        hil_wire.HilScanner()(b"")
-        meas = measurement_of_wire((0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-        c = self.flight.controller
-        c.reset()
-        c.step(meas, Reference(np.array([0.0, 0.0, -1.0]), 0.0))
-        c.reset()
+        """Compile (or load) the jitted hot path now, not inside the first lockstep exchange."""
+        warm_kernels(self.flight.controller)
+        self.flight.controller.reset()
 
     def _open_telemetry(self):
         z = self.cfg.zenoh
@@ -725,6 +718,16 @@ class Vehicle:
             errors=self.errors,
         )
         _log(f"stats {json.dumps(stats)}")
+
+
+def warm_kernels(controller) -> None:
+    """Run the autopilot's jitted kernels once on zeros (compiles them, or loads numba's cache): the HIL reader,
+    the state source and ``controller``'s step (its state changes: reset it before flying)."""
+    from autopilot.control.types import Reference
+
+    hil_wire.HilScanner()(b"")
+    meas = measurement_of_wire((0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    controller.step(meas, Reference(np.array([0.0, 0.0, -1.0]), 0.0))
 
 
 def _wait_readable(poller, socks: list, spin_s: float) -> set[int]:

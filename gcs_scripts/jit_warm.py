@@ -23,19 +23,15 @@ from quadsil_common.ports import LOCALHOST
 def warm() -> float:
     """Build the hot paths of both processes; the seconds it took."""
     t0 = time.perf_counter()
-    from autopilot import hil_wire
     from autopilot.control.controller import make_controller
-    from autopilot.control.types import Reference
-    from autopilot.state_source import measurement_of_wire
+    from autopilot.params import CONTROLLER_KINDS
+    from autopilot.runtime import warm_kernels
     from simulator.hil import HilConfig, HilSimulator
     from simulator.scenario import Plant, load_scenario
     from simulator.sensors import SensorModel, sensor_rng
 
-    # autopilot: HIL reader, state source, each controller kind's step
-    hil_wire.HilScanner()(b"")
-    meas = measurement_of_wire((0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-    for kind in ("adaptive", "nonadaptive", "pid"):
-        make_controller(kind).step(meas, Reference(np.array([0.0, 0.0, -1.0]), 0.0))
+    for kind in CONTROLLER_KINDS:  # autopilot: HIL reader, state source, each controller kind's step
+        warm_kernels(make_controller(kind))
     # simulator: physics, truth, sensor models and the set encoder (HilSimulator compiles them when built)
     for name in ("paper", "ground"):
         sc = load_scenario(name)

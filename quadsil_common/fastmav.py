@@ -16,6 +16,9 @@ does the same work with precompiled structs:
   a truncated frame or a bad CRC — makes :meth:`FrameDecoder.decode` return ``None`` so that the caller
   parses that datagram with pymavlink as before (same messages, same bad-packet accounting). The fast path
   only ever accepts what pymavlink would accept and returns what pymavlink would return.
+
+The autopilot reads the simulator's sets with the jitted ``autopilot.hil_wire`` now; of :class:`FrameDecoder` it
+uses the layouts (:meth:`FrameDecoder.layout`) that build the messages of the frames it keeps (:class:`LazyFrame`).
 """
 
 from __future__ import annotations

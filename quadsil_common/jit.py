@@ -3,16 +3,20 @@ the same code runs as Python. ``QUADSIL_NO_JIT=1`` (or numba's ``NUMBA_DISABLE_J
 
 numba's on-disk cache (``cache=True``) is keyed on each function's own file only: a jitted function that calls one
 in another file keeps stale machine code after that file changes. So a package's cache is dropped whenever any of
-its sources changes (a digest of them is kept beside the cache).
+its sources changes, or any of quadsil_common's (whose kernels, e.g. ``mavcrc``, the packages call): a digest of
+them is kept beside the cache.
 """
 
 import hashlib
 import os
 from pathlib import Path
 
+_COMMON = Path(__file__).resolve().parent
+
 
 def _drop_stale_cache(pkg: Path) -> None:
-    digest = hashlib.sha1(b"".join(p.read_bytes() for p in sorted(pkg.rglob("*.py")))).hexdigest()
+    sources = sorted(pkg.rglob("*.py")) + ([] if pkg == _COMMON else sorted(_COMMON.rglob("*.py")))
+    digest = hashlib.sha1(b"".join(p.read_bytes() for p in sources)).hexdigest()
     stamp = pkg / "__pycache__" / "numba-sources.sha1"
     try:
         if stamp.exists() and stamp.read_text() == digest:

@@ -317,6 +317,17 @@ def vehicle_factory(tmp_path):
         starter.stop_all()
 
 
+@pytest.fixture
+def gcs(vehicle):
+    """A connected GCS client of the requesting module's ``vehicle`` fixture (closed after the test)."""
+    c = vehicle.gcs()
+    c.connect()
+    c.drain(0.1)
+    yield c
+    c.close()
+    vehicle.clients.remove(c)
+
+
 @pytest.fixture(scope="module")
 def module_vehicle_factory(tmp_path_factory):
     """As ``vehicle_factory``, shared by the tests of one module (processes stop after the module)."""

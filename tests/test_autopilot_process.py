@@ -26,16 +26,6 @@ def vehicle(module_vehicle_factory):
     return module_vehicle_factory(scenario="ground", speed="0")
 
 
-@pytest.fixture
-def gcs(vehicle):
-    c = vehicle.gcs()
-    c.connect()
-    c.drain(0.1)
-    yield c
-    c.close()
-    vehicle.clients.remove(c)
-
-
 def acks_for(gcs, command, window_s=0.4, expect=True):
     """Every COMMAND_ACK for ``command``: the first within 3 s (if one is expected), then any more within
     ``window_s`` after it (a duplicate would show up there)."""

@@ -71,16 +71,6 @@ def vehicle(module_vehicle_factory):
     return v
 
 
-@pytest.fixture
-def gcs(vehicle):
-    c = vehicle.gcs()
-    c.connect()
-    c.drain(0.05)
-    yield c
-    c.close()
-    vehicle.clients.remove(c)
-
-
 def wire_param(value: float, ptype: int) -> float:
     return struct.unpack("<f", struct.pack("<i", int(value)))[0] if ptype == INT32 else float(value)
 

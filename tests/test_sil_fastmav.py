@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from autopilot.hil_link import HIL_FROM_SIMULATOR, HIL_NOT_FOR_CONTROL, HilLink
+from autopilot.hil_link import HIL_FROM_SIMULATOR, HilLink
 from autopilot.links import decode_datagram
 from quadsil_common.fastmav import FrameDecoder, LazyFrame, pack_message
 from quadsil_common.mav import mavlink, new_codec
@@ -15,6 +15,7 @@ from simulator.hil import Answer, fast_answer
 
 M = mavlink
 NAN = math.nan
+HIL_NOT_FOR_CONTROL = (M.MAVLink_hil_gps_message, M.MAVLink_hil_state_quaternion_message)  # lazily built
 
 
 def _hil_messages(tx):
@@ -145,7 +146,7 @@ def _scan(data: bytes, python: bool):
     if not python:
         return sc(data), sc
     fn = getattr(W.scan, "py_func", W.scan)  # the same code as plain Python (QUADSIL_NO_JIT=1)
-    return fn(np.frombuffer(data, dtype=np.uint8), len(data), W.CRC_TABLE, sc.stage, sc.ints, sc.floats), sc
+    return fn(np.frombuffer(data, dtype=np.uint8), len(data), sc.stage, sc.ints, sc.floats), sc
 
 
 @pytest.mark.parametrize("python", [False, True], ids=["jit", "python"])

@@ -23,7 +23,6 @@ import math
 import os
 import queue
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -34,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from conftest import stop_process
 
 from gcs_scripts import report as rp
 from gcs_scripts.fly_rectangle import FlightResult, fly
@@ -57,20 +57,6 @@ B_SIZE_M = 4.0  # flight B's square: legs of 16 s, so that the telemetry is back
 
 
 # --- processes ---------------------------------------------------------------------------------------------
-
-
-def stop_pid(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
-    """SIGTERM the process by its pid, then SIGKILL if it does not go."""
-    if proc.poll() is not None:
-        return
-    try:
-        os.kill(proc.pid, signal.SIGTERM)
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=timeout_s)
-    except ProcessLookupError:
-        pass
 
 
 class RouterProcess:
@@ -106,7 +92,7 @@ class RouterProcess:
 
     def stop(self) -> None:
         if self.proc is not None:
-            stop_pid(self.proc)
+            stop_process(self.proc)
 
 
 @pytest.fixture(scope="module")
@@ -737,9 +723,9 @@ def test_flight_without_any_router(vehicle_factory, tmp_path):
     assert result.metrics.rms_pos_err_m < 0.5
     assert not sim_problems(v)
     t0 = time.monotonic()
-    stop_pid(v.ap)  # the autopilot's last line counts its errors
+    stop_process(v.ap)  # the autopilot's last line counts its errors
     t1 = time.monotonic()
-    stop_pid(v.sim)
+    stop_process(v.sim)
     print(f"\nno router: autopilot stopped in {t1 - t0:.2f} s, simulator in {time.monotonic() - t1:.2f} s")
     assert re.search(r"stopped: \d+ control steps, .* 0 errors", v.ap_stderr()), v.ap_stderr()[-1500:]
     assert "Traceback" not in v.ap_stderr()
