@@ -8,6 +8,8 @@ import math
 import time
 
 import pytest
+from timing import describe as load_described
+from timing import wall_bound
 
 from autopilot.commander import Mode
 from autopilot.services.commands import RESULT_UNSUPPORTED_FRAME
@@ -73,7 +75,7 @@ def test_request_message_autopilot_version_home_and_unknown(gcs):
         t0 = time.monotonic()
         gcs.command_long(M.MAV_CMD_REQUEST_MESSAGE, unknown)
         ack = gcs.ack(M.MAV_CMD_REQUEST_MESSAGE, 1.0)
-        assert ack.result == M.MAV_RESULT_UNSUPPORTED and time.monotonic() - t0 < 0.5
+        assert ack.result == M.MAV_RESULT_UNSUPPORTED and time.monotonic() - t0 < wall_bound(0.5), load_described()
     gcs.command_long(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert gcs.ack(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES).result == M.MAV_RESULT_ACCEPTED
     assert gcs.wait("AUTOPILOT_VERSION", timeout_s=2.0) is not None

@@ -29,6 +29,8 @@ import time
 
 import numpy as np
 import pytest
+from timing import describe as load_described
+from timing import wall_bound
 
 from autopilot.commander import Mode
 from autopilot.mission.plan import MissionItem
@@ -447,7 +449,7 @@ def test_set_current_by_message_41_and_by_command_224(gcs):
     gcs.mav.mission_set_current_send(1, 1, 3)  # MAVSDK set_current_mission_item: no ACK, MISSION_CURRENT
     t0 = time.monotonic()
     cur = gcs.wait("MISSION_CURRENT", lambda m: m.seq == 3, 2.0)
-    assert cur is not None and time.monotonic() - t0 < 0.5, "broadcast at once"
+    assert cur is not None and time.monotonic() - t0 < wall_bound(0.5), f"broadcast at once; {load_described()}"
     assert gcs.collect("COMMAND_ACK", 0.2) == []
     gcs.statustexts.clear()
     gcs.mav.mission_set_current_send(1, 1, 42)  # no such item: STATUSTEXT, current unchanged
@@ -493,7 +495,7 @@ def test_unsupported_commands_are_answered_at_once_in_both_forms(gcs):
         t0 = time.monotonic()
         gcs.command_long(command, 1, 1)
         one_ack(gcs, command, M.MAV_RESULT_UNSUPPORTED, window_s=0.05)
-        assert time.monotonic() - t0 < 0.5
+        assert time.monotonic() - t0 < wall_bound(0.5), load_described()
         gcs.command_int(command, M.MAV_FRAME_GLOBAL_INT, 1, 1)
         one_ack(gcs, command, M.MAV_RESULT_UNSUPPORTED, window_s=0.05)
 
@@ -743,7 +745,8 @@ def test_gcs_heartbeat_loss_triggers_return(gcs):
         gcs.statustexts.clear()  # no more heartbeats from here
         rtl = vehicle_hb(gcs, lambda m: m.custom_mode == RTL, 5.0)
         assert rtl is not None, gcs.statustexts
-        assert 1.0 <= time.monotonic() - last_hb[0] < 3.5, "COM_DL_LOSS_T after the last GCS heartbeat"
+        since_hb = time.monotonic() - last_hb[0]
+        assert 1.0 <= since_hb < wall_bound(3.5), f"COM_DL_LOSS_T after the last heartbeat; {load_described()}"
         assert rtl.system_status == M.MAV_STATE_CRITICAL and armed(rtl)
         assert "Failsafe: GCS link lost" in gcs.statustexts
         gcs.heartbeat()

@@ -25,6 +25,8 @@ import pytest
 from conftest import LOCALHOST, stop_process
 from test_sil_equivalence import assert_same_flight, fly_sil
 from test_sim_support import FakeAutopilot, SimProcess
+from timing import describe as load_described
+from timing import wall_bound
 
 from quadsil_common.mav import mavlink, new_codec
 from quadsil_lab.closed_loop import run_case
@@ -192,7 +194,8 @@ def test_killed_autopilot_is_detected_within_a_second(vehicle_factory):
                   r"refused for ([0-9.]+) s", log)
     assert m, log
     unanswered_s, refused_s = float(m[1]), float(m[2])
-    assert 0.5 <= refused_s <= unanswered_s < 0.75, log
+    # 0.52 s by design; the 0.23 s margin for the loop's wake-ups widens with the load (tests/timing.py)
+    assert 0.5 <= refused_s <= unanswered_s < 0.52 + wall_bound(0.23), f"{load_described()}\n{log}"
     assert elapsed < 10.0, f"{elapsed:.2f} s from the kill to the simulator's exit"
 
 

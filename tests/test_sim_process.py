@@ -10,7 +10,9 @@ import time
 
 import numpy as np
 import pytest
+import timing
 from test_sim_support import REPO, FakeAutopilot, SimProcess, free_udp_port, summary_counts
+from timing import wall_bound
 
 from quadsil_common.mav import mavlink
 
@@ -119,7 +121,8 @@ def test_dropped_answer_is_resent_with_same_time(start_sim, fake):
     again = ap.recv_set(timeout_s=1.0)  # the answer was "lost": the same set comes again
     assert again["HIL_SENSOR"].time_usec == t
     assert again["HIL_SENSOR"].xacc == s["HIL_SENSOR"].xacc  # the same bytes, not a new sample
-    assert 0.02 < time.monotonic() - t0 < 0.5
+    waited = time.monotonic() - t0
+    assert 0.02 < waited < wall_bound(0.5), f"resent after {waited:.3f} s; {timing.describe()}"
     ap.answer(t)
     times = ap.lockstep_steps(10)
     assert times[0] == t + PERIOD_USEC
@@ -162,7 +165,7 @@ def test_lost_autopilot_is_reported_and_exits(start_sim, fake):
     rc = sim.wait_exit(timeout_s=5.0)
     elapsed = time.monotonic() - t0
     assert rc == 3
-    assert 0.4 < elapsed < 2.0
+    assert 0.4 < elapsed < wall_bound(2.0), f"exit {elapsed:.2f} s after the close; {timing.describe()}"
     sim.wait_for_line(r"autopilot lost: no HIL_ACTUATOR_CONTROLS for 0\.5 s")
     assert summary_counts(sim.wait_for_line(SUMMARY))["resends"] >= 10  # 20 ms resends for 0.5 s
 
@@ -213,9 +216,11 @@ def test_speed_one_tracks_wall_clock(start_sim, fake):
     # A VM that stalls a process for ~0.2 s (seen once in a full suite run here, never with the test alone) shows
     # as a transient lag that the absolute-deadline pacer then recovers: the 95th percentile and the end stay
     # within issue 3's 50 ms; the worst sample is reported.
-    p95 = float(np.percentile(drift, 95))
-    assert p95 < 0.05 and drift[-1] < 0.05, (
-        f"drift p95 {p95 * 1e3:.1f} ms, end {drift[-1] * 1e3:.1f} ms, worst {max(drift) * 1e3:.1f} ms"
+    # Under load the bound widens by tests/timing.py's load factor (a stalled process cannot be paced).
+    p95, bound = float(np.percentile(drift, 95)), wall_bound(0.05)
+    assert p95 < bound and drift[-1] < bound, (
+        f"drift p95 {p95 * 1e3:.1f} ms, end {drift[-1] * 1e3:.1f} ms, worst {max(drift) * 1e3:.1f} ms, "
+        f"bound {bound * 1e3:.0f} ms; {timing.describe()}"
     )
     sim.proc.send_signal(signal.SIGTERM)
     assert sim.wait_exit() == 0

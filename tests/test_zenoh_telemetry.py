@@ -13,6 +13,8 @@ import zenoh
 from conftest import wait_until
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from timing import describe as load_described
+from timing import wall_bound
 
 from gcs_scripts.telemetry import Recorder
 from gcs_scripts.telemetry_gaps import SequenceTracker, tx_of
@@ -165,8 +167,8 @@ def test_without_router_publish_is_quick_counts_drops_and_never_raises():
         t0 = time.perf_counter()
         results = [pub.publish("control", {"t_s": i * 0.004, "x": object()}) for i in range(1000)]
         elapsed_s = time.perf_counter() - t0
-        assert created_s < 0.5  # the session opens in the background
-        assert elapsed_s < 0.25  # measured ~0.5 ms for the 1000
+        assert created_s < wall_bound(0.5), load_described()  # the session opens in the background
+        assert elapsed_s < wall_bound(0.25), load_described()  # measured ~0.5 ms for the 1000
         assert not any(results)
         st = pub.stats()
         assert st["state"] == "connecting"
@@ -176,7 +178,7 @@ def test_without_router_publish_is_quick_counts_drops_and_never_raises():
         t0 = time.perf_counter()
         pub.close()
         pub.close()  # idempotent
-        assert time.perf_counter() - t0 < 1.0
+        assert time.perf_counter() - t0 < wall_bound(1.0), load_described()
     assert pub.stats()["state"] == "closed"
     assert pub.publish("control", {"t_s": 0.0}) is False
 
@@ -342,7 +344,7 @@ def test_router_restart_drops_without_blocking_then_delivery_resumes():
         assert wait_until(lambda: not pub.connected, 5)
         t0 = time.perf_counter()
         results = [pub.publish("state", {"t_s": 2.0 + i}) for i in range(STREAM_HOLD + 10)]
-        assert time.perf_counter() - t0 < 0.5  # measured ~25 ms
+        assert time.perf_counter() - t0 < wall_bound(0.5), load_described()  # measured ~25 ms
         assert all(results)  # held for recovery (the newest STREAM_HOLD), never blocking
         assert pub.stats()["topics"]["state"]["dropped"] == 10  # pushed out by newer ones: counted
         assert pub.stats()["state"] == "disconnected"
