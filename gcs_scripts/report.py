@@ -2,7 +2,8 @@
 
     quadsil report RECORDING_DIR [--sysid N] [--out DIR] [--case case1|case2] [--no-figures]
 
-RECORDING_DIR is what `quadsil telemetry --record DIR` (or `gcs_scripts.telemetry.Recorder`) wrote. Every
+RECORDING_DIR is what `quadsil telemetry --record DIR` (or `gcs_scripts.telemetry.Recorder`) wrote, in MCAP
+or JSON Lines (or one `.mcap` file); what could not be read (a recorder killed mid-file) is said first. Every
 vehicle in it (or only `--sysid N`) is cut into *flights*, the armed intervals of its `control` records, so a
 recording of `quadsil compare` flying one vehicle once per controller gives one row per controller; several
 vehicles give one row (or more) each.
@@ -486,18 +487,23 @@ def report(
     d = Path(directory)
     if not d.exists():
         raise ReportError(f"no recording directory {d}")
-    if not d.is_dir():
+    if not d.is_dir() and d.suffix != ".mcap":
         raise ReportError(
-            f"{d} is not a directory (give the directory that `quadsil telemetry --record` wrote)"
+            f"{d} is not a directory (give the directory that `quadsil telemetry --record` wrote, or a .mcap file)"
         )
     if case is not None and case not in CASES:
         raise ReportError(f"unknown case {case!r} (one of {', '.join(CASES)})")
-    rec = load_recording(d)
+    try:
+        rec = load_recording(d)
+    except OSError as e:
+        raise ReportError(f"cannot read {d}: {e.strerror or e}") from None
+    for n in rec.notes:  # before anything else: the table below covers only what could be read
+        out(f"note: {n}")
     vehicles = [s for s in rec.sysids if s.isdigit()]
     if not vehicles:
+        why = "; ".join(rec.notes) or "no <sysid>/<topic>.jsonl files, no recording.mcap"
         raise ReportError(
-            f"{d} holds no telemetry (no <sysid>/<topic>.jsonl files): record one with "
-            "`quadsil telemetry --record DIR` while a vehicle flies"
+            f"{d} holds no telemetry ({why}): record one with `quadsil telemetry --record DIR` while a vehicle flies"
         )
     notes: list[str] = []
     flights: list[FlightReport] = []
@@ -535,7 +541,7 @@ def report(
     for m in missing:
         out(f"n/a = unavailable ({m})")
 
-    target = Path(out_dir) if out_dir is not None else d / "report"
+    target = Path(out_dir) if out_dir is not None else (d if d.is_dir() else d.with_suffix("")) / "report"
     target.mkdir(parents=True, exist_ok=True)
     (target / "metrics.txt").write_text(table + "\n", encoding="utf-8")
     write_csv(target / "metrics.csv", flights)
@@ -547,7 +553,7 @@ def report(
         notes += fig_notes
         out(f"{len(paths)} figures written to {target}/")
     out(f"table: {target / 'metrics.csv'}")
-    return Report(d, flights, paths, table, notes)
+    return Report(d, flights, paths, table, [f"note: {n}" for n in rec.notes] + notes)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -556,7 +562,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Metrics table and the paper's figures from a telemetry recording.",
     )
     p.add_argument(
-        "recording", metavar="RECORDING_DIR", help="directory written by `quadsil telemetry --record`"
+        "recording", metavar="RECORDING_DIR", help="directory written by `quadsil telemetry --record` (or a .mcap)"
     )
     p.add_argument("--sysid", type=int, default=None, help="only this vehicle (default: every vehicle)")
     p.add_argument(

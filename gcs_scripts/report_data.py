@@ -2,7 +2,8 @@
 
 Layout (docs/telemetry.md): `DIR/meta.json`, `DIR/<sysid>/<topic>.jsonl` with one line per sample
 `{"rx_s": unix receive time, "key": "quadsil/<sysid>/<topic>", "rec": {...the published record...}}`, and
-`DIR/<sysid>/alive.jsonl` (liveliness: `kind` put/delete).
+`DIR/<sysid>/alive.jsonl` (liveliness: `kind` put/delete); or `DIR/recording.mcap` (`--format mcap`, read by
+`gcs_scripts.recording.read_mcap`, also when its recorder was killed: `Recording.notes` says what was read).
 
 Loading is generic (any JSON object): nested objects flatten to dotted names (`a.b`), numbers become float
 arrays (N,), equal-length numeric lists (N, k) arrays, anything else an object array; a field missing from a
@@ -21,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs_scripts.recording import read_mcap
 from quadsil_common.metrics import TrackingMetrics, euler_from_quaternion, wrap_pi
 from quadsil_common.metrics import tracking_metrics as _metrics_from_arrays
 
@@ -137,6 +139,8 @@ class Recording:
     vehicles: dict[str, dict[str, TopicData]] = field(default_factory=dict)
     alive: dict[str, list[tuple[float, bool]]] = field(default_factory=dict)
     processes: dict[str, dict[str, list[tuple[float, bool]]]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)  # what could not be read (a truncated MCAP file, ...)
+    files: list[Path] = field(default_factory=list)  # the MCAP files read
 
     @property
     def gaps(self) -> dict[str, dict[str, Any]]:
@@ -158,13 +162,23 @@ class Recording:
 
 
 def load_recording(directory: str | Path) -> Recording:
-    """Load every `<sysid>/<topic>.jsonl` under `directory` (topic sub-keys `a/b` are stored as `a.b`)."""
+    """Load every `<sysid>/<topic>.jsonl` under `directory` (topic sub-keys `a/b` are stored as `a.b`) and
+    every `*.mcap` file in it; `directory` may also name one `.mcap` file."""
     d = Path(directory)
+    if d.is_file() and d.suffix == ".mcap":
+        rec = Recording(d, {})
+        _add_mcap(rec, d)
+        return rec
     if not d.is_dir():
         raise FileNotFoundError(f"no recording directory {d}")
     meta_path = d / META_FILE
-    meta = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.exists() else {}
-    rec = Recording(d, meta)
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.exists() else {}
+    except ValueError:
+        meta = {}
+    rec = Recording(d, meta if isinstance(meta, dict) else {})
+    for path in sorted(d.glob("*.mcap"), key=lambda p: (len(p.name), p.name)):  # recording.mcap, recording-1, ..
+        _add_mcap(rec, path)
     for vdir in sorted(p for p in d.iterdir() if p.is_dir()):
         for path in sorted(vdir.glob("*.jsonl")):
             if path.name == ALIVE_FILE:
@@ -184,6 +198,47 @@ def load_recording(directory: str | Path) -> Recording:
             data = load_topic(path, vdir.name, path.name[: -len(".jsonl")])
             rec.vehicles.setdefault(vdir.name, {})[data.topic] = data
     return rec
+
+
+def _add_mcap(rec: Recording, path: Path) -> None:
+    """Add one MCAP file's topics and liveliness to `rec` (several files of one recording follow each other)."""
+    got = read_mcap(path)
+    rec.files.append(path)
+    rec.notes += got.notes
+    if not rec.meta and got.meta:
+        rec.meta = got.meta
+    for what, n in sorted(got.other.items()):
+        rec.notes.append(f"{path.name}: {n} messages of {what} are no JSON records (not loaded)")
+    for key, rows in got.samples.items():
+        sysid, _, topic = key.partition("/")[2].partition("/")
+        if not key.startswith("quadsil/") or not topic:
+            sysid, topic = "_", key
+        topic = topic.replace("/", ".")  # as the JSON Lines files name sub-keys
+        old = rec.vehicles.setdefault(sysid, {}).get(topic)
+        new = records_to_topic(sysid, topic, [r for r, _ in rows], [x for _, x in rows])
+        rec.vehicles[sysid][topic] = new if old is None else _concat(old, new)
+    for key, events in got.alive.items():
+        parts = key.split("/")
+        sysid, process = (parts[1], parts[3]) if len(parts) == 4 else ("_", "?")
+        rec.alive.setdefault(sysid, []).extend(events)
+        rec.processes.setdefault(sysid, {}).setdefault(process, []).extend(events)
+    for events in rec.alive.values():
+        events.sort(key=lambda e: e[0])
+
+
+def _concat(a: TopicData, b: TopicData) -> TopicData:
+    """`a` then `b` (two files of one recording), fields missing in one side filled as a missing field is."""
+    rows_a = [{k: _cell(v[i]) for k, v in a.fields.items()} for i in range(len(a))]
+    rows_b = [{k: _cell(v[i]) for k, v in b.fields.items()} for i in range(len(b))]
+    return records_to_topic(a.sysid, a.topic, np.concatenate([a.rx_s, b.rx_s]), rows_a + rows_b)
+
+
+def _cell(v: Any) -> Any:
+    if isinstance(v, np.ndarray):
+        return [None if math.isnan(x) else float(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        return None if math.isnan(v) else float(v)
+    return v.item() if isinstance(v, np.generic) else v
 
 
 def interp_rows(t_new: np.ndarray, t: np.ndarray, y: np.ndarray, angles: bool = False) -> np.ndarray:

@@ -33,7 +33,8 @@ from typing import Any, TextIO
 import zenoh
 import zenoh.ext
 
-from gcs_scripts.telemetry_gaps import SequenceTracker
+from gcs_scripts.recording import MCAP_FILE, McapRecordingWriter
+from gcs_scripts.telemetry_gaps import SequenceTracker, tx_of
 from quadsil_common.files import write_atomically
 from quadsil_common.telemetry import KEY_PREFIX, SCHEMA_VERSION, TelemetryPublisher, encode_record
 from quadsil_common.zenoh_config import (
@@ -50,6 +51,11 @@ ALL_KEYS = f"{KEY_PREFIX}/**"
 ALIVE_KEYS = f"{KEY_PREFIX}/*/alive/*"  # quadsil/<sysid>/alive/<process>
 META_FILE = "meta.json"
 ALIVE_FILE = "alive.jsonl"
+FORMATS = ("mcap", "jsonl")  # recording formats (docs/telemetry.md, "Recording formats")
+LAYOUTS = {
+    "jsonl": "<sysid>/<topic>.jsonl lines {rx_s, key, rec}; <sysid>/alive.jsonl {rx_s, key, kind}",
+    "mcap": f"{MCAP_FILE}: a channel per key (json, JSON Schema per topic), log_time = rx, publish_time = t_s",
+}
 
 
 def split_key(key: str) -> tuple[str, str]:
@@ -116,7 +122,8 @@ def sample_line(rx_s: float, key: str, kind: str, payload: bytes, encoding: str)
 
 
 class Recorder:
-    """Writes every sample of `key_expr` to `directory/<sysid>/<topic>.jsonl`, liveliness to `alive.jsonl`.
+    """Writes every sample of `key_expr` to `directory/<sysid>/<topic>.jsonl`, liveliness to `alive.jsonl`;
+    with `format="mcap"` all of them to `directory/recording.mcap` instead (`gcs_scripts.recording`).
 
     `start()` subscribes (on `session`, or its own client session from `config`); `stop()` undeclares, drains
     the queue, flushes and closes the files, writes `meta.json` and returns the counts per `<sysid>/<topic>`.
@@ -143,9 +150,15 @@ class Recorder:
         existing: str = "rotate",
         max_queue: int = 100_000,
         max_files: int = 256,
+        format: str = "jsonl",  # noqa: A002 - the CLI's --format
     ):
         if existing not in ("rotate", "refuse"):
             raise ValueError(f"existing must be 'rotate' or 'refuse', not {existing!r}")
+        if format not in FORMATS:
+            raise ValueError(f"format must be one of {', '.join(FORMATS)}, not {format!r}")
+        self.format = format
+        self._mcap: McapRecordingWriter | None = None
+        self._mcap_channels: set[str] = set()  # keys with an MCAP channel (at most max_files, as files)
         self.directory = Path(directory)
         self.key_expr = key_expr
         self.existing, self.max_files = existing, max_files
@@ -188,6 +201,12 @@ class Recorder:
             return self
         if self._started_s is None:  # a restart after stop() appends to this recorder's own files
             self._make_directory()
+        if self.format == "mcap":  # a restart after stop() begins the next file: recording-1.mcap, ...
+            n, path = 0, self.directory / MCAP_FILE
+            while path.exists():
+                n += 1
+                path = self.directory / f"recording-{n}.mcap"
+            self._mcap = McapRecordingWriter(path)
         if self._session is None:
             conf = self._config if self._config is not None else client_config()
             conf.insert_json5("timestamping/enabled", "true")  # as the publishers' (quadsil_common.telemetry)
@@ -235,7 +254,14 @@ class Recorder:
             with contextlib.suppress(OSError):
                 f.close()
         self._files.clear()
-        self._write_meta(stopped_s=time.time())
+        stopped_s = time.time()
+        if self._mcap is not None:
+            try:
+                self._mcap.close(self._meta(stopped_s))
+            except Exception as e:  # noqa: BLE001 - the meta.json below still says what was recorded
+                self._count_problem("write_errors", f"cannot close {self._mcap.path}: {type(e).__name__}: {e}")
+            self._mcap = None
+        self._write_meta(stopped_s=stopped_s)
         if self._own_session and self._session is not None:
             self._session.close()
             self._session = None
@@ -319,6 +345,9 @@ class Recorder:
         if why:
             self._count_problem("refused", f"key {key[:80]!r} refused: {why}")
             return None
+        if self._mcap is not None:
+            self._write_mcap(what, item, count_key)
+            return None
         f = self._file(sysid, name)
         if f is None:
             return None
@@ -329,7 +358,29 @@ class Recorder:
                 self._gaps.see(count_key, payload)
         return f
 
+    def _write_mcap(self, what: str, item, count_key: str) -> None:
+        rx_s, key, kind, payload, encoding = item
+        if key not in self._mcap_channels:
+            if len(self._mcap_channels) >= self.max_files:
+                self._count_problem("refused", f"more than {self.max_files} channels: further keys refused")
+                return
+            self._mcap_channels.add(key)
+        if what == "a":
+            self._mcap.write_alive(rx_s, key, kind)
+        else:
+            tx = tx_of(payload) if kind == "put" else None
+            self._mcap.write_sample(rx_s, key, kind, payload, encoding, tx[0] if tx else None)
+        with self._lock:
+            self._counts[count_key] += 1
+            if what != "a" and kind == "put":
+                self._gaps.see(count_key, payload)
+
     def _flush(self, dirty: set[TextIO]) -> None:
+        if self._mcap is not None:  # closes the chunk at most every flush_every_s (a killed recorder loses less)
+            try:
+                self._mcap.maybe_flush()
+            except Exception as e:  # noqa: BLE001
+                self._count_problem("write_errors", f"cannot flush {self._mcap.path}: {type(e).__name__}: {e}")
         for f in dirty:
             try:
                 f.flush()
@@ -338,7 +389,11 @@ class Recorder:
         dirty.clear()
 
     def _write_meta(self, stopped_s: float | None) -> None:
-        meta = {
+        write_atomically(self.directory / META_FILE, json.dumps(self._meta(stopped_s), indent=2) + "\n")
+
+    def _meta(self, stopped_s: float | None) -> dict[str, Any]:
+        return {
+            "format": self.format,
             "key_expr": self.key_expr,
             "schema": SCHEMA_VERSION,
             "started_unix_s": self._started_s,
@@ -346,9 +401,8 @@ class Recorder:
             "counts": self.counts,
             "problems": self.problems,
             "sequence": self.gaps,
-            "layout": "<sysid>/<topic>.jsonl lines {rx_s, key, rec}; <sysid>/alive.jsonl {rx_s, key, kind}",
+            "layout": LAYOUTS[self.format],
         }
-        write_atomically(self.directory / META_FILE, json.dumps(meta, indent=2) + "\n")
 
 
 _SAFE_PART = re.compile(r"[A-Za-z0-9_\-][A-Za-z0-9_.\-]{0,63}")
