@@ -322,11 +322,18 @@ def open_client(scheduler: str | None, workers: int):
     return Client(cluster), cluster
 
 
-def run_campaign(jobs: list[Job], out: Path, scheduler: str | None = None, workers: int = 2,
-                 progress: bool = True, log=print) -> dict:
-    """Run the jobs not yet in the table at ``out``; returns counts, failures and the throughput.
+def priorities(jobs: list[Job], first=()) -> list[int]:
+    """Dask priorities (higher runs first): plant by plant — every controller's flight of one (seed, sample) before
+    the next — so a campaign stopped early has equal cells of complete pairs; controllers in ``first`` before all."""
+    plants = sorted({(j.seed, j.sample) for j in jobs})
+    rank = {p: k for k, p in enumerate(plants)}
+    return [(len(plants) if j.controller in first else 0) + len(plants) - rank[(j.seed, j.sample)] for j in jobs]
 
-    ``throughput_x``: simulated seconds flown per wall second of the campaign, all workers together."""
+
+def run_campaign(jobs: list[Job], out: Path, scheduler: str | None = None, workers: int = 2,
+                 progress: bool = True, log=print, first=()) -> dict:
+    """Run the jobs not yet in the table at ``out`` (in :func:`priorities` order); returns counts, failures and the
+    throughput. ``throughput_x``: simulated seconds flown per wall second of the campaign, all workers together."""
     from dask.distributed import as_completed
     from tqdm import tqdm
 
@@ -340,7 +347,8 @@ def run_campaign(jobs: list[Job], out: Path, scheduler: str | None = None, worke
         client, cluster = open_client(scheduler, workers)
         try:
             tag = _digest([j.config for j in pending])
-            futures = {client.submit(run_job, j, key=f"quadsil-{tag}-{j.id}", pure=False): j for j in pending}
+            futures = {client.submit(run_job, j, key=f"quadsil-{tag}-{j.id}", pure=False, priority=prio): j
+                       for j, prio in zip(pending, priorities(pending, first), strict=True)}
             with tqdm(total=len(pending), unit="flight", file=sys.stderr, disable=not progress,
                       dynamic_ncols=True) as bar:
                 for fut in as_completed(futures):

@@ -289,6 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("out/montecarlo/montecarlo.csv"))
     ap.add_argument("--scheduler", default=None, metavar="tcp://127.0.0.1:PORT")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--first", nargs="*", default=["adaptive", "pid"],
+                    help="controllers whose flights run before the others' (the claim's pair; default adaptive pid)")
     ap.add_argument("--report-only", action="store_true", help="the tables from the existing --out, no flights")
     a = ap.parse_args(argv)
     if not 2 <= a.per_cell <= 100_000:
@@ -296,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not a.report_only:
             jobs = C.jobs_of(spec(a.per_cell, a.cases, a.controllers or "all", a.duration))
-            res = C.run_campaign(jobs, a.out, a.scheduler, a.workers)
+            res = C.run_campaign(jobs, a.out, a.scheduler, a.workers, first=tuple(a.first))
             print(f"montecarlo: ran {res['ran']}, skipped {res['skipped']}, failed {len(res['failed'])} in "
                   f"{res['wall_s']:.0f} s wall ({res['throughput_x']:.1f} x)")
             if res["failed"]:
