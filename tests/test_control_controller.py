@@ -11,7 +11,7 @@ from autopilot.control.controller import OUT_LAYOUT, S_SIZE, control_step, initi
 from autopilot.control.nominal import NominalModel
 
 NOM = NominalModel()
-KINDS = ("adaptive", "nonadaptive", "pid")
+KINDS = gains.KINDS  # every kind, the geometric SE(3) one included
 HOVER_CMD = NOM.hover_voltage_v / NOM.v_max_v
 
 
@@ -93,6 +93,15 @@ def test_internals_for_telemetry():
     pid.step(meas, Reference(meas.p_ned_m, 0.3))
     assert {"i_pos_m_s2", "i_att_rad_s2", "omega_ref_rad_s"} <= set(pid.internals())
     assert "s_m_s" not in pid.internals()
+    se3 = make_controller("se3")
+    se3.reset(meas, Reference(meas.p_ned_m, 0.3), rotor_rad_s=NOM.hover_omega_rad_s)
+    se3.step(measurement(meas.p_ned_m, np.zeros(3), [0.0, 0.0, 0.4], np.zeros(3)), Reference(meas.p_ned_m, 0.3))
+    it = se3.internals()
+    assert {"e_r", "omega_c_rad_s", "omega_c_dot_rad_s2", "omega_ref_rad_s"} <= set(it)
+    assert "eta_hat_m_s2" not in it and "s_m_s" not in it  # no estimates to show
+    # Eq. (10) for a pure yaw error of 0.1 rad about e3: e_R = sin(0.1) e3; Eq. (11) at rest: e_Ω = 0
+    np.testing.assert_allclose(it["e_r"], [0.0, 0.0, math.sin(0.1)], atol=1e-12)
+    np.testing.assert_allclose(it["z2_rad_s"], 0.0, atol=1e-12)
 
 
 def test_yaw_error_takes_the_short_way():

@@ -3,10 +3,13 @@
 Seed: "Adaptive Tracking Control of a Quadrotor Unmanned Vehicle", Section 4 (the control algorithm):
 1. P_d → two cascaded tracking differentiators (td.py, Eq. 25) → Ṗ_d, P̈_d;
 2. position law → virtual acceleration u: adaptive sliding mode (position_smc.py, Eqs. 18–24), the same with
-   the adaptation off (kind 'nonadaptive'), or the baseline PID (pid.py);
-3. u, ψ_d → thrust T and Θ_d (attitude_ref.py, Eqs. 27–32 in NED); Θ_d → TD → Θ̇_d;
+   the adaptation off (kind 'nonadaptive'), the baseline PID (pid.py), or the PD of Lee et al.'s geometric
+   controller ('se3', se3.py, their Eqs. 6, 7, 12);
+3. u, ψ_d → thrust T and Θ_d (attitude_ref.py, Eqs. 27–32 in NED; 'se3': T by Lee et al.'s Eq. 15, the force
+   projected on the current thrust axis); Θ_d → TD → Θ̇_d;
 4. attitude law → torque τ: adaptive command-filtered backstepping (backstepping.py, Eqs. 33–52), without ζ̂
-   ('nonadaptive'), or the attitude PID ('pid');
+   ('nonadaptive'), the attitude PID ('pid'), or the moment on SO(3) of Lee et al.'s Eqs. (10), (11), (16)
+   ('se3', R_c = R(Θ_d), Ω_c = W(Θ_d)⁻¹Θ̇_d through the command filter);
 5. (T, τ) → rotor speeds (allocation.py, inverse of Eq. 15, with saturation priorities) → motor voltages
    (motor.py, Eq. 12, optional lag compensation) → motor_cmd = v / v_max.
 
@@ -32,7 +35,14 @@ import numpy as np
 from autopilot._jit import jit
 from autopilot.control.allocation import allocate, mixer
 from autopilot.control.attitude_ref import attitude_reference
-from autopilot.control.backstepping import BsGains, BsState, bs_step, wrap_pi
+from autopilot.control.backstepping import (
+    BsGains,
+    BsState,
+    attitude_error,
+    bs_step,
+    euler_rate_matrix_inv,
+    wrap_pi,
+)
 from autopilot.control.gains import (
     G_BS_K1,
     G_BS_K2,
@@ -51,6 +61,10 @@ from autopilot.control.gains import (
     G_R_POS,
     G_R_RATE,
     G_R_VEL,
+    G_SE3_KR,
+    G_SE3_KV,
+    G_SE3_KW,
+    G_SE3_KX,
     G_SIZE,
     G_SMC_K,
     G_SMC_LAM,
@@ -84,13 +98,16 @@ from autopilot.control.nominal import (
 )
 from autopilot.control.pid import PidGains, pid_attitude_step, pid_position_step
 from autopilot.control.position_smc import SmcGains, smc_step
+from autopilot.control.se3 import Se3Gains, rotation_from_euler, se3_moment, se3_position_step, se3_thrust
 from autopilot.control.td import td_step_into
 from autopilot.control.types import Command, Measurement, Reference
 
 KIND_ADAPTIVE = 0
 KIND_NONADAPTIVE = 1
 KIND_PID = 2
-KIND_CODES = {"adaptive": KIND_ADAPTIVE, "nonadaptive": KIND_NONADAPTIVE, "pid": KIND_PID}
+KIND_SE3 = 3
+KIND_CODES = {"adaptive": KIND_ADAPTIVE, "nonadaptive": KIND_NONADAPTIVE, "pid": KIND_PID, "se3": KIND_SE3}
+assert tuple(KIND_CODES) == KINDS  # CTRL_TYPE = the index in KINDS
 
 
 def _layout(fields):
@@ -181,6 +198,9 @@ _PID_RENAMES = {
     "zeta_hat_rad_s2": "i_att_rad_s2",
     "omega_d_rad_s": "omega_ref_rad_s",
 }
+# se3: z2 is e_Ω (Eq. 11), the e slot holds e_R (Eq. 10), Ω_d the unfiltered W(Θ_d)⁻¹Θ̇_d
+_SE3_KEYS = ("omega_c_rad_s", "omega_c_dot_rad_s2")
+_SE3_RENAMES = {"e_rad": "e_r", "omega_d_rad_s": "omega_ref_rad_s"}
 
 
 @jit
@@ -226,6 +246,12 @@ def control_step_into(kind: int, g, nom, st, p_ned_m, v_ned_m_s, euler_rad, omeg
         s = np.zeros(3)
         p_err = p_ned_m - p_ref_ned_m
         eta_new = eta.copy()
+    elif kind == KIND_SE3:
+        eg = Se3Gains(g[G_SE3_KX:G_SE3_KX + 3], g[G_SE3_KV:G_SE3_KV + 3], g[G_SE3_KR:G_SE3_KR + 3],
+                      g[G_SE3_KW:G_SE3_KW + 3])
+        u, p_err = se3_position_step(eg, p_ned_m, v_ned_m_s, p_ref_ned_m, pd_dot, pd_ddot)
+        s = np.zeros(3)
+        eta_new = eta.copy()
     elif kind == KIND_PID:
         pg = PidGains(g[G_PP_P:G_PP_P + 3], g[G_PP_I:G_PP_I + 3], g[G_PP_D:G_PP_D + 3],
                       g[G_PP_IMAX:G_PP_IMAX + 3])
@@ -245,6 +271,10 @@ def control_step_into(kind: int, g, nom, st, p_ned_m, v_ned_m_s, euler_rad, omeg
     else:
         thrust, euler_d, u_app, limited = attitude_reference(u, psi_ref_rad, mass, grav, g[G_TILT_MAX],
                                                              g[G_THR_MIN])
+        if kind == KIND_SE3:  # Lee et al.'s Eq. (15): m f on the current thrust axis, f = g e3 − u (limited)
+            f_lim = -u_app
+            f_lim[2] += grav
+            thrust = se3_thrust(mass, f_lim, rotation_from_euler(euler_rad))
     euler_d[2] = wrap_pi(euler_d[2])
     tda1 = st_new[S_TDA1:S_TDA1 + 3]
     tda2 = st_new[S_TDA2:S_TDA2 + 3]
@@ -277,6 +307,21 @@ def control_step_into(kind: int, g, nom, st, p_ned_m, v_ned_m_s, euler_rad, omeg
         omega_c_dot = np.zeros(3)
         e = z1
         z2 = omega_frd_rad_s - omega_ref
+        alpha_used = np.zeros(3)
+    elif kind == KIND_SE3:
+        eg = Se3Gains(g[G_SE3_KX:G_SE3_KX + 3], g[G_SE3_KV:G_SE3_KV + 3], g[G_SE3_KR:G_SE3_KR + 3],
+                      g[G_SE3_KW:G_SE3_KW + 3])
+        omega_d = euler_rate_matrix_inv(euler_d) @ euler_d_dot  # body rates of R_c = R(Θ_d)
+        if first:
+            for i in range(3):
+                cf1[i] = omega_d[i]
+                cf2[i] = 0.0
+        td_step_into(g[G_R_RATE:G_R_RATE + 3], cf1, cf2, omega_d, dt_s, cf1, cf2)  # command filter → Ω_c, Ω̇_c
+        omega_c = cf1.copy()
+        omega_c_dot = cf2.copy()
+        torque, e, z2 = se3_moment(eg, rotation_from_euler(euler_rad), omega_frd_rad_s,
+                                   rotation_from_euler(euler_d), omega_c, omega_c_dot, inertia)
+        z1 = attitude_error(euler_rad, euler_d)
         alpha_used = np.zeros(3)
     else:
         bg = BsGains(g[G_BS_K1:G_BS_K1 + 3], g[G_BS_K2:G_BS_K2 + 3], g[G_T_ZETA:G_T_ZETA + 3], g[G_ZETA_MAX],
@@ -376,7 +421,7 @@ _NO_ATTITUDE = np.full(4, np.nan)  # no external attitude setpoint: the paper's 
 
 
 class Controller:
-    """One controller of kind 'adaptive', 'nonadaptive' or 'pid' at a fixed control period.
+    """One controller of kind 'adaptive', 'nonadaptive', 'pid' or 'se3' at a fixed control period.
 
     step(meas, ref) → Command is one jitted call. Measurement and Reference arrays must be float64 (3,) arrays
     (types.measurement() builds them); anything else costs a one-off recompilation or fails in the kernel.
@@ -446,15 +491,16 @@ class Controller:
         """The latest step's internals for telemetry (names carry units; empty before the first step)."""
         if self._out is None:
             return {}
-        keys = _COMMON_KEYS if self._code == KIND_PID else _COMMON_KEYS + _SMC_BS_KEYS
+        keys, renames = {KIND_PID: (_COMMON_KEYS, _PID_RENAMES),
+                         KIND_SE3: (_COMMON_KEYS + _SE3_KEYS, _SE3_RENAMES)}.get(self._code,
+                                                                                 (_COMMON_KEYS + _SMC_BS_KEYS, {}))
         d = {}
         for k in keys:
             a, n = OUT_LAYOUT[k]
             d[k] = float(self._out[a]) if n == 1 else self._out[a:a + n].copy()
-        if self._code == KIND_PID:
-            for k, new in _PID_RENAMES.items():
-                a, n = OUT_LAYOUT[k]
-                d[new] = self._out[a:a + n].copy()
+        for k, new in renames.items():
+            a, n = OUT_LAYOUT[k]
+            d[new] = self._out[a:a + n].copy()
         d["tilt_limited"] = bool(d["tilt_limited"])
         d["saturated"] = bool(d["saturated"])
         return d

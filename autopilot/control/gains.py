@@ -8,16 +8,17 @@ SMC_K_XY / SMC_K_Z, λ → SMC_LAM_XY / SMC_LAM_Z, T_η → ADP_T_ETA, K1 → BS
 BS_K2_Y, T_ζ → BS_T_ZETA, r → TD_R_POS, TD_R_VEL, TD_R_ATT, TD_R_RATE (one per tracking differentiator; the
 paper uses r = 30 for all). The paper's diagonal gains are equal on all axes; quadsil splits
 horizontal/vertical (position) and roll-pitch/yaw (attitude), like PX4's MPC_XY_* / MPC_Z_* and
-MC_ROLL/PITCH/YAW.
+MC_ROLL/PITCH/YAW. Kind 'se3' (Lee, Leok, McClamroch 2010, se3.py): kx/m → SE3_KX_*, kv/m → SE3_KV_*, k_R/J →
+SE3_KR_*, k_Ω/J → SE3_KW_*.
 
 Presets (`PRESETS[preset][kind]` are overrides over the table defaults):
 - `paper`: Section 5's values. adaptive: K = 1, λ = 2, K1 = K2 = 0.1, r = 30, T_η = T_ζ = 0.01, sign(s) (φ =
   0), naive steady-state motor voltage. nonadaptive: K = 3, K1 = K2 = 1.5, adaptation off, rest as adaptive.
   pid: the paper gives no values ("trial and error"); quadsil's hand-tuned ones, stable with the uncompensated
-  0.2 s motor lag. The tilt limit is opened to 80° (the paper has none) and kept only as a guard against W's
-  singularity.
+  0.2 s motor lag. se3 (geometric SE(3), not in the paper): the PID's values mapped onto its PD structure. The
+  tilt limit is opened to 80° (the paper has none) and kept only as a guard against W's singularity.
 - `default`: the fair tuning of every kind by `quadsil tune` (quadsil_lab/tune.py: same optimizer, cost and
-  training trajectory for all three, motor-lag compensation on; docs/paper.md), shipped as the data file
+  training trajectory for all four, motor-lag compensation on; docs/paper.md), shipped as the data file
   tuned_default.json beside this module and read once at import. A kind missing from that file gets the table
   defaults. `overrides` (name → value) go on top of any preset.
 """
@@ -32,8 +33,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-# The controller kinds, in CTRL_TYPE order (0 adaptive, 1 non-adaptive, 2 PID): the one list every package imports.
-KINDS = ("adaptive", "nonadaptive", "pid")
+# The controller kinds, in CTRL_TYPE order (0 adaptive, 1 non-adaptive, 2 PID, 3 geometric SE(3)): the one list every
+# package imports.
+KINDS = ("adaptive", "nonadaptive", "pid", "se3")
 
 # ---- packed layout read by the control kernel (3 = one slot per axis x, y, z or roll, pitch, yaw) ----
 _LAYOUT = (
@@ -43,6 +45,7 @@ _LAYOUT = (
     ("TILT_MAX", 1), ("THR_MIN", 1), ("MOT_COMP", 1), ("MOT_TAU", 1),
     ("PP_P", 3), ("PP_I", 3), ("PP_D", 3), ("PP_IMAX", 3),
     ("PA_P", 3), ("PA_I", 3), ("PA_D", 3), ("PA_IMAX", 3),
+    ("SE3_KX", 3), ("SE3_KV", 3), ("SE3_KR", 3), ("SE3_KW", 3),
 )
 _OFFSETS = {}
 _n = 0
@@ -75,6 +78,10 @@ G_PA_P = _OFFSETS["PA_P"]
 G_PA_I = _OFFSETS["PA_I"]
 G_PA_D = _OFFSETS["PA_D"]
 G_PA_IMAX = _OFFSETS["PA_IMAX"]
+G_SE3_KX = _OFFSETS["SE3_KX"]
+G_SE3_KV = _OFFSETS["SE3_KV"]
+G_SE3_KR = _OFFSETS["SE3_KR"]
+G_SE3_KW = _OFFSETS["SE3_KW"]
 
 XY = (0, 1)
 Z = (2,)
@@ -160,6 +167,17 @@ PARAMS: tuple[Param, ...] = (
     _p("PID_Y_I", "1/s^3", 0, 10000, 2.0, "attitude PID integral gain, yaw", "PA_I", YAW),
     _p("PID_Y_D", "1/s", 0, 1000, 8.0, "attitude PID: rad/s^2 per rad/s of rate error, yaw", "PA_D", YAW),
     _p("PID_Y_IMAX", "rad/s^2", 0, 1000, 5.0, "attitude PID integral clamp, yaw", "PA_IMAX", YAW),
+    # geometric tracking control on SE(3) (kind 'se3', Lee et al. 2010; gains divided by mass and inertia)
+    _p("SE3_KX_XY", "1/s^2", 0, 100, 4.0, "SE(3) position gain kx/m of Eq. (12), x and y", "SE3_KX", XY),
+    _p("SE3_KX_Z", "1/s^2", 0, 100, 6.0, "SE(3) position gain kx/m of Eq. (12), z", "SE3_KX", Z),
+    _p("SE3_KV_XY", "1/s", 0, 100, 3.2, "SE(3) velocity gain kv/m of Eq. (12), x and y", "SE3_KV", XY),
+    _p("SE3_KV_Z", "1/s", 0, 100, 4.5, "SE(3) velocity gain kv/m of Eq. (12), z", "SE3_KV", Z),
+    _p("SE3_KR_RP", "1/s^2", 0, 10000, 150.0,
+       "SE(3) attitude gain k_R/J of Eq. (16) on e_R, roll and pitch", "SE3_KR", RP),
+    _p("SE3_KR_Y", "1/s^2", 0, 10000, 25.0, "SE(3) attitude gain k_R/J of Eq. (16) on e_R, yaw", "SE3_KR", YAW),
+    _p("SE3_KW_RP", "1/s", 0, 1000, 20.0,
+       "SE(3) rate gain k_Omega/J of Eq. (16) on e_Omega, roll and pitch", "SE3_KW", RP),
+    _p("SE3_KW_Y", "1/s", 0, 1000, 8.0, "SE(3) rate gain k_Omega/J of Eq. (16) on e_Omega, yaw", "SE3_KW", YAW),
 )
 PARAM_BY_NAME: dict[str, Param] = {p.name: p for p in PARAMS}
 
@@ -209,6 +227,12 @@ _PAPER_PID = {
     "PID_RP_P": 100.0, "PID_RP_I": 4.0, "PID_RP_D": 20.0, "PID_RP_IMAX": 10.0,
     "PID_Y_P": 9.0, "PID_Y_I": 0.5, "PID_Y_D": 5.0, "PID_Y_IMAX": 5.0,
 }
+# Not in the paper either: the PID's stand-in values mapped onto Eq. (16)'s PD structure (P -> k, D -> k_Omega).
+_PAPER_SE3 = {
+    **_PAPER_COMMON,
+    "SE3_KX_XY": 2.0, "SE3_KV_XY": 2.5, "SE3_KX_Z": 3.0, "SE3_KV_Z": 3.0,
+    "SE3_KR_RP": 100.0, "SE3_KW_RP": 20.0, "SE3_KR_Y": 9.0, "SE3_KW_Y": 5.0,
+}
 
 TUNED_FILE = Path(__file__).with_name("tuned_default.json")
 
@@ -226,7 +250,7 @@ def _tuned_default() -> dict[str, dict[str, float]]:
 
 
 PRESETS: dict[str, dict[str, dict[str, float]]] = {
-    "paper": {"adaptive": _PAPER_ADAPTIVE, "nonadaptive": _PAPER_NONADAPTIVE, "pid": _PAPER_PID},
+    "paper": {"adaptive": _PAPER_ADAPTIVE, "nonadaptive": _PAPER_NONADAPTIVE, "pid": _PAPER_PID, "se3": _PAPER_SE3},
     "default": _tuned_default(),
 }
 
