@@ -6,6 +6,8 @@
     quadsil paper       offline reproduction of the paper's case studies (table + figures)
     quadsil paper-ablation  why the paper's gains fly as they do: one change at a time
     quadsil tune        fair tuning of every controller with the same optimizer and cost
+    quadsil campaign    many offline flights from a SPEC on dask.distributed (table + figures)
+    quadsil montecarlo  every controller over sampled model mismatch, with bootstrap CIs
     quadsil telemetry   live summary and recording of the Zenoh telemetry
     quadsil report      figures and metrics from a recording
     quadsil demo        what `make demo` runs
@@ -23,6 +25,8 @@ COMMANDS = {
     "paper": "quadsil_lab.paper",
     "paper-ablation": "quadsil_lab.paper:ablation_main",
     "tune": "quadsil_lab.tune",
+    "campaign": "quadsil_lab.campaign",
+    "montecarlo": "quadsil_lab.montecarlo",
     "telemetry": "gcs_scripts.telemetry",
     "report": "gcs_scripts.report",
     "demo": "quadsil.demo",

@@ -317,8 +317,11 @@ def open_client(scheduler: str | None, workers: int):
 
     if scheduler is not None:
         return Client(check_scheduler(scheduler), timeout="10s"), None
+    # no dashboard; the scheduler's HTTP routes (health, metrics) on a free loopback port, not 8787 of all hosts;
+    # ERROR: a nanny's "still alive after 4 s, killing" at close is no news (the jobs are done)
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, scheduler_port=0, silence_logs=logging.WARNING)
+                           dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR,
+                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
     return Client(cluster), cluster
 
 

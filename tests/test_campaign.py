@@ -142,7 +142,8 @@ def test_campaign_on_scheduler_and_worker_processes(tmp_path):
     (a torn line, two rows lost) reruns exactly the lost jobs and ends with the same table."""
     port = _free_tcp_port()
     address = f"tcp://127.0.0.1:{port}"
-    procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+    procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
+                               "--dashboard-address", "127.0.0.1:0"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
         procs.append(_worker(address, "w1"))
