@@ -1,7 +1,9 @@
 """`quadsil telemetry`: watch, record and query the vehicles' Zenoh telemetry (docs/telemetry.md).
 
     quadsil telemetry                                   # live one-line summary per vehicle, until Ctrl-C
-    quadsil telemetry --record out/run1 --duration 60   # also write every sample to out/run1/<sysid>/*.jsonl
+    quadsil telemetry --record out/run1 --duration 60   # also write every sample to out/run1/recording.mcap
+    quadsil telemetry --record out/run1 --format jsonl  # ... or to out/run1/<sysid>/<topic>.jsonl
+    quadsil telemetry --foxglove                        # and serve it live to Foxglove on ws://127.0.0.1:8765
     quadsil telemetry --get status                      # ask every vehicle's `status` queryable once
     quadsil telemetry --bench                           # caller-side cost of TelemetryPublisher.publish()
 
@@ -602,10 +604,25 @@ def bench_publish(n: int = 2500, rate_hz: float = 250.0) -> dict[str, float]:
 
 def _run_live(args, session: zenoh.Session, out: Callable[[str], None]) -> int:
     try:
-        recorder = Recorder(args.record, session=session, existing="refuse").start() if args.record else None
+        recorder = (
+            Recorder(args.record, session=session, existing="refuse", format=args.format).start()
+            if args.record else None
+        )
     except OSError as e:
         out(f"telemetry: cannot record into {args.record}: {e.strerror or e}")
         return 2
+    bridge = None
+    if args.foxglove is not None:
+        from gcs_scripts.foxglove_live import FoxgloveBridge
+
+        try:
+            bridge = FoxgloveBridge(session, args.foxglove).start()
+        except (RuntimeError, OSError, ValueError) as e:  # the port is taken, or no port
+            out(f"telemetry: cannot serve Foxglove on 127.0.0.1:{args.foxglove}: {e}")
+            if recorder:
+                recorder.stop()
+            return 2
+        out(f"telemetry: Foxglove WebSocket on {bridge.url} (Foxglove: Open connection -> Foxglove WebSocket)")
     monitor = Monitor(session)
     stop = threading.Event()
     old_handlers = {}
@@ -636,6 +653,8 @@ def _run_live(args, session: zenoh.Session, out: Callable[[str], None]) -> int:
         for sig, handler in old_handlers.items():
             signal.signal(sig, handler)
         monitor.close()
+        if bridge is not None:
+            bridge.stop()
         counts = recorder.stop() if recorder else {}
     total = {s: sum(v.total.values()) for s, v in monitor.vehicles.items()}
     if not any(total.values()):
@@ -650,6 +669,16 @@ def _run_live(args, session: zenoh.Session, out: Callable[[str], None]) -> int:
     return 0
 
 
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"{port} is not a TCP port (0..65535; 0 = any free one)")
+    return port
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadsil telemetry", description=__doc__.split("\n")[0])
     ap.add_argument(
@@ -658,7 +687,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--config", metavar="FILE", help="JSON5 client config instead (fleets; multicast must be off)"
     )
-    ap.add_argument("--record", metavar="DIR", help="write every sample to DIR/<sysid>/<topic>.jsonl")
+    ap.add_argument("--record", metavar="DIR", help="write every sample to DIR (see --format)")
+    ap.add_argument(
+        "--format", choices=FORMATS, default="mcap",
+        help="recording format: mcap (DIR/recording.mcap, opens in Foxglove and PlotJuggler; the default) or "
+        "jsonl (DIR/<sysid>/<topic>.jsonl)",
+    )
+    ap.add_argument(
+        "--foxglove", metavar="PORT", nargs="?", type=_port, const=8765, default=None,
+        help="serve the telemetry and a 3D scene to Foxglove on ws://127.0.0.1:PORT (default 8765)",
+    )
     ap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     ap.add_argument("--interval", type=float, default=1.0, help="seconds between summary lines")
     ap.add_argument(
