@@ -7,7 +7,8 @@ to send as STATUSTEXT. No sockets, no clocks. The battery model (:mod:`autopilot
 (:mod:`autopilot.land_detector`) are its parts.
 
 Modes (PX4 ``px4_custom_mode.h`` encoding ``custom_mode = sub << 24 | main << 16``, docs/mavlink.md): Hold =
-AUTO.LOITER (boot mode), AUTO.TAKEOFF, AUTO.MISSION, AUTO.LAND, AUTO.RTL, OFFBOARD. The ``--trajectory`` bench
+AUTO.LOITER (boot mode), AUTO.TAKEOFF, AUTO.MISSION, AUTO.LAND, AUTO.RTL, OFFBOARD, POSCTL and ALTCTL (the
+MANUAL_CONTROL modes). The ``--trajectory`` bench
 is reported as OFFBOARD (the reference comes from outside the navigator).
 
 Mode entry is an event: every switch (and a re-activation of the current mode, e.g. MISSION again after it
@@ -70,6 +71,7 @@ class Mode(enum.Enum):
     LAND = (4, 6)
     OFFBOARD = (6, 0)
     POSCTL = (3, 0)  # Position: MANUAL_CONTROL sticks as velocity setpoints, position held when centred
+    ALTCTL = (2, 0)  # Altitude: sticks tilt the vehicle, throttle a climb rate; altitude held, not position
 
     @property
     def custom_mode(self) -> int:
@@ -105,6 +107,7 @@ _LABELS = {
     Mode.LAND: "Land",
     Mode.OFFBOARD: "Offboard",
     Mode.POSCTL: "Position",
+    Mode.ALTCTL: "Altitude",
 }
 
 # PX4 HEARTBEAT base_mode flags per mode (HEARTBEAT.hpp): AUTO|GUIDED|STABILIZE, offboard GUIDED|STABILIZE.
@@ -118,7 +121,9 @@ _MODE_FLAGS = {m: _AUTO_FLAGS for m in Mode} | {
     Mode.POSCTL: mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
     | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED,
+    Mode.ALTCTL: mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED,
 }
+MANUAL_MODES = (Mode.POSCTL, Mode.ALTCTL)  # flown from MANUAL_CONTROL: need it to enter, NAV_RCL_ACT on its loss
 
 
 class Failsafe(enum.Enum):
@@ -286,7 +291,7 @@ class Commander:
         if self.mode is Mode.MISSION and not self.mission_available:
             why.append("no mission")
         if (self.mode is Mode.OFFBOARD and not self.offboard_fresh) or (
-            self.mode is Mode.POSCTL and not self.manual_fresh
+            self.mode in MANUAL_MODES and not self.manual_fresh
         ):
             why.append("no offboard setpoint" if self.mode is Mode.OFFBOARD else "no manual control input")
         return why
@@ -346,7 +351,7 @@ class Commander:
             reason = "no mission uploaded"
         elif mode is Mode.OFFBOARD and not self.offboard_fresh:
             reason = "no offboard setpoint stream"
-        elif mode is Mode.POSCTL and not self.manual_fresh:
+        elif mode in MANUAL_MODES and not self.manual_fresh:
             reason = "no manual control input"
         elif mode in (Mode.RTL,) and self.home is None:
             reason = "no home position"

@@ -33,8 +33,9 @@ import numpy as np
 
 from autopilot import commander as cmdr
 from autopilot import params as P
-from autopilot.commander import Commander, Decision, Mode, Snapshot, denied
+from autopilot.commander import MANUAL_MODES, Commander, Decision, Mode, Snapshot, denied
 from autopilot.control.host import AttitudeSetpoint, ControllerHost
+from autopilot.control.nominal import NominalModel
 from autopilot.control.types import Measurement, Reference
 from autopilot.fence_guard import FenceGuard
 from autopilot.mission.plan import Plans
@@ -47,7 +48,7 @@ from quadsil_common.geo import Origin, geodetic_to_ned
 
 _POS_MAX2, _VEL_MAX2 = bounds.STATE_POS_M**2, bounds.STATE_VEL_M_S**2
 _NO_STATE = Snapshot((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, False)
-_CLIMB_FROM_GROUND = (Mode.TAKEOFF, Mode.MISSION, Mode.OFFBOARD, Mode.POSCTL)  # armed on the ground: take off
+_CLIMB_FROM_GROUND = (Mode.TAKEOFF, Mode.MISSION, Mode.OFFBOARD, *MANUAL_MODES)  # armed on the ground: take off
 
 
 @dataclass
@@ -68,7 +69,7 @@ class Flight:
         self.host = ControllerHost(self.params, self.dt_s, self.controller_factory, self._flying)
         self.navigator = Navigator(self)
         self.offboard = Offboard(self.dt_s)
-        self.manual = ManualControl(self.dt_s, self.prm)
+        self.manual = ManualControl(self.dt_s, self.prm, self._last_thrust_n, self._nominal)
         self.bench_source = BenchTrajectory(self.bench, self.bench_auto_arm) if self.bench else None
         self._offboard_slot = self.bench_source or self.offboard  # the OFFBOARD mode's source
         self.active = False  # the controller flies the vehicle (not idle on the ground)
@@ -87,6 +88,16 @@ class Flight:
     def _flying(self) -> bool:
         return self.commander.armed and not self.commander.land.landed
 
+    def _last_thrust_n(self) -> float:
+        """The controller's collective thrust of the previous step while it flies (NaN otherwise): where Altitude
+        mode's thrust starts. Read from its internals, not ``attitude_setpoint`` (whose cache is per step)."""
+        internals = getattr(self.host.controller, "internals", None) if self.active else None
+        t = internals().get("thrust_n", math.nan) if internals is not None else math.nan
+        return float(t) if np.ndim(t) == 0 else math.nan
+
+    def _nominal(self):
+        return getattr(self.host.controller, "nominal", None) or NominalModel()
+
     @property
     def controller(self):
         return self.host.controller
@@ -99,7 +110,7 @@ class Flight:
         """The setpoint source of ``mode``."""
         if mode is Mode.OFFBOARD:
             return self._offboard_slot
-        if mode is Mode.POSCTL:
+        if mode in MANUAL_MODES:
             return self.manual
         return self.navigator
 
@@ -287,12 +298,12 @@ class Flight:
         mode = c.mode
         if mode is Mode.OFFBOARD and not c.offboard_fresh:
             Offboard.on_lost(c, now_s, int(prm["COM_OBL_RC_ACT"]))
-        elif mode is Mode.POSCTL and not c.manual_fresh:
+        elif mode in MANUAL_MODES and not c.manual_fresh:
             ManualControl.on_lost(c, now_s, int(prm["NAV_RCL_ACT"]))
         if c.entries and c.take_mode_entries()[-1].seq == c.entry_seq:  # not superseded by a self-set-up switch
             self._entry_pending = True
         mode = c.mode
-        src = off if mode is Mode.OFFBOARD else self.manual if mode is Mode.POSCTL else self.navigator
+        src = self.source(mode)
         starting = False
         key = None
         if c.armed and not self.active and valid and not c.terminated:
@@ -309,7 +320,7 @@ class Flight:
             if self.active or starting or not src.waits_for_climb(c.mode):
                 src.activate(c.mode, now_s, self.here(), self.yaw_here())  # climb modes wait for the climb
             self._entry_pending = False
-        sp = src.setpoint(now_s, self.here())
+        sp = src.setpoint(now_s, self.here(), self.meas) if src is self.manual else src.setpoint(now_s, self.here())
         if starting:
             from_ground = c.land.landed
             if from_ground:

@@ -136,17 +136,18 @@ VEHICLE_PARAMS: tuple[ParamDecl, ...] = (
        "flight termination breaker: 121212 (default) refuses DO_FLIGHTTERMINATION, 0 allows it"),
     _f("COM_OF_LOSS_T", 1.0, 0.1, 60.0, "s", "offboard loss: time without a setpoint (wall clock)"),
     _i("COM_OBL_RC_ACT", 0, 0, 7, "",
-       "offboard loss action: 0-2 position (hold without manual input), 3 return, 4 land, 5 hold, 6 terminate, "
-       "7 disarm"),
-    # --- manual control (MANUAL_CONTROL sticks, Position mode; PX4 names and defaults)
+       "offboard loss action: 0 position, 1-2 altitude (hold without manual input), 3 return, 4 land, 5 hold, "
+       "6 terminate, 7 disarm"),
+    # --- manual control (MANUAL_CONTROL sticks, Position and Altitude modes; PX4 names and defaults)
     _f("COM_RC_LOSS_T", 0.5, 0.0, 35.0, "s", "manual control loss: time without MANUAL_CONTROL (wall clock)"),
     _i("NAV_RCL_ACT", 2, 1, 6, "", "manual control loss action: 1 hold, 2 return, 3 land, 5 terminate, 6 disarm",
        allowed=(1, 2, 3, 5, 6)),
     _f("MAN_DEADZONE", 0.1, 0.0, 1.0, "norm", "stick deadzone around centre"),
     _f("MPC_VEL_MANUAL", 5.0, 0.5, 20.0, "m/s", "Position mode: horizontal speed at full stick"),
-    _f("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "Position mode: climb rate at full throttle"),
-    _f("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "Position mode: descent rate at zero throttle"),
-    _f("MPC_MAN_Y_MAX", 150.0, 0.0, 400.0, "deg/s", "Position mode: yaw rate at full stick"),
+    _f("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "Position and Altitude modes: climb rate at full throttle"),
+    _f("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "Position and Altitude modes: descent rate at zero throttle"),
+    _f("MPC_MAN_Y_MAX", 150.0, 0.0, 400.0, "deg/s", "Position and Altitude modes: yaw rate at full stick"),
+    _f("MPC_MAN_TILT_MAX", 35.0, 0.0, 60.0, "deg", "Altitude mode: tilt at full roll/pitch stick"),
     _i("COM_LOW_BAT_ACT", LOW_BAT_WARN, 0, 4, "",
        "low battery action: 0 warn, 2 land at critical, 3 return at critical and land at emergency, 4 return at "
        "critical and terminate at emergency", allowed=(0, 2, 3, 4)),

@@ -44,6 +44,7 @@ def ready(prm) -> Commander:
         (Mode.LAND, 100925440),
         (Mode.OFFBOARD, 393216),
         (Mode.POSCTL, 196608),
+        (Mode.ALTCTL, 131072),  # main mode 2 (px4_custom_mode.h: MANUAL 1, ALTCTL 2, POSCTL 3)
     ],
 )
 def test_px4_custom_mode_encoding(mode, custom):
@@ -53,7 +54,7 @@ def test_px4_custom_mode_encoding(mode, custom):
 
 
 def test_unsupported_modes_decode_to_none():
-    assert Mode.from_custom(px4_custom_mode(2)) is None  # ALTCTL
+    assert Mode.from_custom(px4_custom_mode(1)) is None  # MANUAL
     assert Mode.from_custom(px4_custom_mode(7)) is None  # STABILIZED
     assert Mode.from_main_sub(4, 1) is None  # AUTO.READY
     assert Mode.from_main_sub(6, 1) is None

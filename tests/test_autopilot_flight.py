@@ -398,3 +398,94 @@ def test_position_mode_flies_the_sticks_and_returns_when_they_stop():
     assert s.f.ref.p_ned_m[0] - x0 == pytest.approx(s.store["MPC_VEL_MANUAL"], rel=0.02), "north at full stick"
     s.step(int(s.store["COM_RC_LOSS_T"] / DT) + 2)  # the sticks stop
     assert s.c.mode is Mode.RTL
+
+
+# --- Altitude mode against the real plant (issue 12) ----------------------------------------------------------
+
+
+class PlantSim:
+    """Flight with its real controller flying the simulator's plant in process (the ground scenario, seed 0,
+    a steady wind force northwards): sticks are sent every control step, the wall clock is simulated time."""
+
+    def __init__(self, wind_n=(0.4, 0.0, 0.0), **params):
+        import dataclasses
+
+        from simulator.scenario import Plant, load_scenario
+
+        self.plant = Plant(dataclasses.replace(load_scenario("ground"), wind_force_ned_n=wind_n),
+                           np.random.default_rng(0))
+        self.store = P.ParamStore(P.default_table())
+        for k, v in params.items():
+            self.store.set(k, v, force=True)
+        self.f = Flight(self.store, DT, Origin(), Plans())
+        self.f.commander.set_sim_link(True)
+        self.t = 0.0
+
+    @property
+    def c(self):
+        return self.f.commander
+
+    def fly(self, sim_s: float, **sticks) -> np.ndarray:
+        """``sim_s`` seconds with these sticks; the positions, one row per step."""
+        from autopilot.setpoints.manual import Sticks
+        from quadsil_lab.closed_loop import measurement_of, wire_motor_cmd
+
+        out = []
+        for _ in range(int(round(sim_s / DT))):
+            self.f.manual_input(Sticks(wall_s=self.t, **sticks))
+            cmd = self.f.step(self.t, measurement_of(self.plant.x), self.t)
+            self.plant.advance(wire_motor_cmd(cmd), DT)
+            self.t += DT
+            out.append(self.plant.x[0:3].copy())
+        return np.array(out)
+
+
+def test_altitude_mode_holds_altitude_not_position_and_the_sticks_tilt():
+    """PX4's Altitude mode (ALTCTL, issue 12) over MANUAL_CONTROL, flown by the real controller on the plant: full
+    throttle climbs, mid throttle holds the altitude, centred sticks level the vehicle and it drifts with the wind
+    (Position mode, the oracle, holds against the same wind), full forward stick is MPC_MAN_TILT_MAX of pitch.
+    Measured (seed 0, 0.4 N of wind): 1.78 m climbed in 1 s; in the last second of 4.5 s at mid throttle the
+    altitude within 0.021 m of its reference; 2.8 m of drift in 2 s against Position mode's 0.037 m."""
+    drift = {}
+    for mode in (Mode.ALTCTL, Mode.POSCTL):
+        s = PlantSim()
+        s.fly(0.02, throttle=0.5)
+        assert s.f.set_mode(mode, s.t).ok and s.f.arm(s.t).ok
+        climbed = -s.fly(1.0, throttle=1.0)[-1, 2]
+        s.fly(2.5, throttle=0.5)
+        held = s.fly(2.0, throttle=0.5)
+        drift[mode] = held[-1] - held[0]
+        assert s.c.mode is mode and s.c.base_mode() & M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if mode is Mode.ALTCTL:
+            assert climbed > 1.2, f"climbed {climbed:.2f} m in 1 s at full throttle (measured 1.78)"
+            err = np.abs(held[-250:, 2] - s.f.manual.ref_ned_m[2]).max()
+            assert err < 0.035, f"altitude held at mid throttle: {err:.3f} m off (measured 0.021)"
+    assert drift[Mode.ALTCTL][0] > 1.9, f"Altitude mode drifts with the wind (measured 2.8 m): {drift}"
+    assert np.abs(drift[Mode.POSCTL][:2]).max() < 0.06, f"Position mode holds (measured 0.037 m): {drift}"
+    s = PlantSim(wind_n=(0.0, 0.0, 0.0))
+    s.fly(0.02, throttle=0.5)
+    assert s.f.set_mode(Mode.ALTCTL, s.t).ok and s.f.arm(s.t).ok
+    s.fly(1.0, throttle=1.0)
+    s.fly(1.0, throttle=0.5)
+    p = s.fly(1.5, throttle=0.5, x=1.0)
+    att = s.f.ref.attitude
+    assert att[1] == pytest.approx(-math.radians(s.store["MPC_MAN_TILT_MAX"])) and att[0] == 0.0, "pitch forward"
+    assert p[-1, 0] - p[0, 0] > 2.9, "forward is north at heading 0 (measured 4.3 m in 1.5 s)"
+
+
+def test_altitude_mode_takes_over_from_position_mode_without_a_thrust_jump():
+    """Entering Altitude mode in the air (as the GPS-loss fallback does): its first thrust is the previous
+    controller step's own (the adaptive estimate of the vertical law starts there), and the vertical law then
+    holds the altitude reference it took over."""
+    s = PlantSim()
+    s.fly(0.02, throttle=0.5)
+    assert s.f.set_mode(Mode.POSCTL, s.t).ok and s.f.arm(s.t).ok
+    s.fly(1.0, throttle=1.0)
+    s.fly(3.0, throttle=0.5)
+    before = s.f.controller.internals()["thrust_n"]
+    z_ref = s.f.ref.p_ned_m[2]
+    assert s.f.set_mode(Mode.ALTCTL, s.t).ok
+    s.fly(DT, throttle=0.5)
+    assert s.f.ref.attitude[3] == pytest.approx(before, rel=1e-6), "the thrust in N it flew last step"
+    z = s.fly(3.0, throttle=0.5)[:, 2]
+    assert abs(z[-1] - z_ref) < 0.04, f"holds the altitude it took over: {z[-1]:.3f} vs {z_ref:.3f} (measured 0.025)"

@@ -5,8 +5,8 @@
 One vehicle for the module (``ground`` scenario, no disturbances, ``--speed 4``), driven by one MAVSDK instance
 through the sequence a user follows: connect and wait for health, parameters, arm, MAVSDK's offboard examples
 (position NED set once and started at once, velocity NED, velocity body, attitude, attitude rate, global
-position), goto and RTL; then a mission uploaded, downloaded and flown; then Position mode from MANUAL_CONTROL;
-then a geofence against an offboard target beyond it, and an injected motor failure.
+position), goto and RTL; then a mission uploaded, downloaded and flown; then Position and Altitude modes from
+MANUAL_CONTROL; then a geofence against an offboard target beyond it, and an injected motor failure.
 The tests share the vehicle and run in file order. Positions are read from MAVSDK's own telemetry; what a
 tolerance allows is written next to it (measured with this file, seed 0).
 """
@@ -255,6 +255,28 @@ def test_manual_control_flies_position_mode(drone):
     settled = [np.abs(sticks(d, 0.0, 0.0, 0.5, 0.0, 1.0)).max() < 0.1 for _ in range(10)]
     assert any(settled), settled
     assert d.tel.flight_mode() == FlightMode.POSCTL
+    d.action.land()
+    d.wait(lambda: not d.tel.armed(), 30.0, "landed and disarmed")
+
+
+def test_manual_control_flies_altitude_mode(drone):
+    """MAVSDK's ManualControl.start_altitude_control (PX4 ALTCTL, issue 12): the mode MAVSDK reports is ALTCTL,
+    full throttle climbs (MPC_Z_VEL_MAX_UP 3 m/s at full stick), mid throttle holds the altitude."""
+    d, mc = drone, drone.manual
+    d.action.set_takeoff_altitude(2.0)
+    d.action.arm()
+    d.action.takeoff()
+    d.wait(lambda: abs(d.ned()[2] + 2.0) < 0.15, 20.0, "took off to 2 m")
+    mc.set_manual_control_input(0.0, 0.0, 0.5, 0.0)
+    mc.start_altitude_control()
+    sticks(d, 0.0, 0.0, 0.5, 0.0, 0.5)
+    assert d.tel.flight_mode() == FlightMode.ALTCTL
+    climb = -sticks(d, 0.0, 0.0, 1.0, 0.0, 1.0)[2]
+    assert climb > 1.0, f"climbs at full throttle: {climb:.2f} m/s"  # the 3 m/s ramps up from the hover
+    sticks(d, 0.0, 0.0, 0.5, 0.0, 2.0)
+    vz = sticks(d, 0.0, 0.0, 0.5, 0.0, 1.0)[2]
+    assert abs(vz) < 0.15, f"mid throttle holds the altitude: {vz:.2f} m/s"
+    assert d.tel.flight_mode() == FlightMode.ALTCTL
     d.action.land()
     d.wait(lambda: not d.tel.armed(), 30.0, "landed and disarmed")
 

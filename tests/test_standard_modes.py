@@ -27,6 +27,7 @@ def test_every_mode_is_listed_once_in_index_order_and_survives_the_wire():
 
 @pytest.mark.parametrize("mode, std", [
     (Mode.POSCTL, M.MAV_STANDARD_MODE_POSITION_HOLD),  # PX4 standard_modes.md
+    (Mode.ALTCTL, M.MAV_STANDARD_MODE_ALTITUDE_HOLD),
     (Mode.RTL, M.MAV_STANDARD_MODE_SAFE_RECOVERY),
     (Mode.MISSION, M.MAV_STANDARD_MODE_MISSION),
     (Mode.LAND, M.MAV_STANDARD_MODE_LAND),
@@ -44,7 +45,7 @@ def test_standard_numbers_and_names_as_px4_gives_them(mode, std):
 
 
 def test_unknown_standard_modes_have_no_mode():
-    for v in (M.MAV_STANDARD_MODE_ORBIT, M.MAV_STANDARD_MODE_CRUISE, M.MAV_STANDARD_MODE_ALTITUDE_HOLD, 99.0,
+    for v in (M.MAV_STANDARD_MODE_ORBIT, M.MAV_STANDARD_MODE_CRUISE, 99.0,
               float("nan"), float("inf"), -float("inf"), 1e300, 1.5, -1.0):
         assert sm.mode_for_standard(v) is None
 
@@ -93,3 +94,22 @@ def test_a_gcs_lists_the_modes_and_switches_by_standard_mode(vehicle_factory):
     assert gcs.call(M.MAV_CMD_DO_SET_STANDARD_MODE, M.MAV_STANDARD_MODE_LAND).result == M.MAV_RESULT_ACCEPTED
     cur = gcs.wait("CURRENT_MODE", lambda m: m.custom_mode == Mode.LAND.custom_mode, timeout_s=1.0)
     assert cur.standard_mode == M.MAV_STANDARD_MODE_LAND
+    # Altitude mode (ALTITUDE_HOLD) needs MANUAL_CONTROL, as Position mode does: refused without, taken with it
+    gcs.statustexts.clear()
+    ack = gcs.call(M.MAV_CMD_DO_SET_STANDARD_MODE, M.MAV_STANDARD_MODE_ALTITUDE_HOLD)
+    assert ack.result == M.MAV_RESULT_DENIED
+    gcs.drain(0.2)
+    assert any("no manual control input" in t for t in gcs.statustexts), gcs.statustexts
+    gcs.mav.manual_control_send(1, 0, 0, 500, 0, 0)  # sticks centred, mid throttle
+    ack = gcs.call(M.MAV_CMD_DO_SET_STANDARD_MODE, M.MAV_STANDARD_MODE_ALTITUDE_HOLD)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    cur = gcs.wait("CURRENT_MODE", lambda m: m.custom_mode == Mode.ALTCTL.custom_mode, timeout_s=1.0)
+    assert cur.standard_mode == M.MAV_STANDARD_MODE_ALTITUDE_HOLD
+    hb = None  # the heartbeat (1 Hz) agrees while the sticks keep coming (COM_RC_LOSS_T = 0.5 s without them)
+    for _ in range(30):
+        gcs.mav.manual_control_send(1, 0, 0, 500, 0, 0)
+        hb = gcs.wait("HEARTBEAT", lambda m: m.custom_mode == Mode.ALTCTL.custom_mode, 0.1)
+        if hb is not None:
+            break
+    assert hb is not None and hb.base_mode & M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED  # main mode 2, PX4's flags
+    assert not hb.base_mode & M.MAV_MODE_FLAG_GUIDED_ENABLED

@@ -19,6 +19,7 @@ M = mavlink
 # The MAVLink standard mode of each PX4 mode that has one (PX4 standard_modes.md; Return is SAFE_RECOVERY)
 STANDARD_OF: dict[Mode, int] = {
     Mode.POSCTL: M.MAV_STANDARD_MODE_POSITION_HOLD,
+    Mode.ALTCTL: M.MAV_STANDARD_MODE_ALTITUDE_HOLD,
     Mode.RTL: M.MAV_STANDARD_MODE_SAFE_RECOVERY,
     Mode.MISSION: M.MAV_STANDARD_MODE_MISSION,
     Mode.LAND: M.MAV_STANDARD_MODE_LAND,
@@ -26,7 +27,8 @@ STANDARD_OF: dict[Mode, int] = {
 }
 MODE_OF: dict[int, Mode] = {std: mode for mode, std in STANDARD_OF.items()}
 # The listing order: index k (1-based) is ORDER[k - 1]
-ORDER: tuple[Mode, ...] = (Mode.POSCTL, Mode.MISSION, Mode.HOLD, Mode.RTL, Mode.LAND, Mode.TAKEOFF, Mode.OFFBOARD)
+ORDER: tuple[Mode, ...] = (Mode.POSCTL, Mode.ALTCTL, Mode.MISSION, Mode.HOLD, Mode.RTL, Mode.LAND, Mode.TAKEOFF,
+                           Mode.OFFBOARD)
 # Offboard is entered by a setpoint stream from a companion or API, not from a GCS's mode menu
 PROPERTIES: dict[Mode, int] = {Mode.OFFBOARD: M.MAV_MODE_PROPERTY_ADVANCED}
 MONITOR_SEQ = 1  # the list is fixed for the life of the process

@@ -268,7 +268,9 @@ class Offboard:
             c.terminate(now_s)
         elif act == 7:
             c.disarm(now_s, force=True, why="offboard lost")
-        elif act <= 2 and c.manual_fresh:  # 0 position, 1 altitude, 2 stabilized: Position (the sticks fly)
+        elif act == 0 and c.manual_fresh:  # the sticks fly
             c.set_mode(Mode.POSCTL, "Offboard lost: position mode")
+        elif act <= 2 and c.manual_fresh:  # 1 altitude, 2 stabilized (quadsil has no Stabilized): Altitude
+            c.set_mode(Mode.ALTCTL, "Offboard lost: altitude mode")
         else:  # 5 hold, or 0-2 without manual input
             c.set_mode(Mode.HOLD, "Offboard lost: holding")
