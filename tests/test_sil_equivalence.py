@@ -26,14 +26,15 @@ CASE_S = 160.0
 DT_S = 0.004
 
 
-def fly_sil(vehicle_factory, tmp_path, trajectory: str, seconds: float, sim_args=(), speed="0", timeout_s=240):
+def fly_sil(vehicle_factory, tmp_path, trajectory: str, seconds: float, sim_args=(), speed="0", timeout_s=240,
+            controller="adaptive"):
     """A bench flight of the pair from t = 0; the simulator's record (time_usec, x, motor_cmd_01)."""
     rec = tmp_path / f"{trajectory}.npz"
     v = vehicle_factory(
         scenario="paper",
         speed=speed,
         sim_args=("--seed", "0", "--hold-start", "--duration", f"{seconds:g}", "--record", str(rec), *sim_args),
-        ap_args=("--trajectory", trajectory, "--auto-arm", "--controller", "adaptive", "--preset", "default"),
+        ap_args=("--trajectory", trajectory, "--auto-arm", "--controller", controller, "--preset", "default"),
     )
     assert v.sim.wait(timeout=timeout_s) == 0, v.sim_log.read_text()[-3000:]
     log = v.sim_log.read_text()
@@ -83,3 +84,13 @@ def test_sil_case2_equals_the_offline_closed_loop_bit_for_bit(vehicle_factory, t
     power = np.sum(volts * (volts - k_e * x[:, 13:17]), axis=1) / r_dc
     assert float(np.sum(power) * DT_S) == m.energy_j
     assert m.rms_pos_err_m < 0.5  # and it is a flight worth comparing: the tuned controller tracks
+
+
+def test_sil_se3_equals_the_offline_closed_loop_bit_for_bit(vehicle_factory, tmp_path):
+    """The geometric SE(3) kind (CTRL_TYPE 3) over MAVLink equals its offline flight too: the first 12 s of case 2
+    (the climb to speed and the disturbances at work; the full 160 s run above covers the long-run drift)."""
+    _, rec = fly_sil(vehicle_factory, tmp_path, "case2", 12.0, sim_args=("--batch-set",), controller="se3")
+    offline = run_case("case2", "se3", "default", "paper", duration_s=12.0, seed=0, log_every=1)
+    assert not offline.diverged and offline.kind == "se3"
+    assert_same_flight(rec, offline)
+    assert offline.metrics.rms_pos_err_m < 0.5
