@@ -51,6 +51,8 @@ def _sim_ns(payload: bytes, fallback: int) -> int:
     if i < 0:
         return fallback
     j = i + len(_T_S)
+    while j < len(payload) and payload[j] in b" \t":
+        j += 1
     end = j
     while end < len(payload) and payload[end] in b"0123456789.eE+-":
         end += 1
