@@ -40,6 +40,7 @@ BOOT_RESAMPLES = 2000
 BOOT_SEED = 20261217  # the bootstrap's own Generator: the report is reproducible from the table
 REPORT_METRICS = ("rms_pos_m", "max_pos_m", "rms_att_deg", "energy_j")
 CLAIM_RATIO = 0.5  # the paper's claim checked here: adaptive RMS position error <= 0.5 x the tuned PID's
+MIN_PAIRS = 10  # fewer pairs than this decide nothing (their bootstrap CI would be a handful of points)
 
 
 def _range(v, what: str, lo: float, hi: float) -> tuple[float, float]:
@@ -137,9 +138,11 @@ def apply_mismatch(sc: Scenario, mm: Mismatch, rng: np.random.Generator, duratio
 
 
 def _boot(data: tuple, stat, rng: np.random.Generator, paired: bool = False) -> tuple[float, float, float]:
-    """(estimate, low, high): the statistic and its percentile-bootstrap 95 % CI."""
+    """(estimate, low, high): the statistic and its percentile-bootstrap 95 % CI (NaN bounds below 3 samples)."""
     est = float(stat(*data, axis=-1))
-    if len(data[0]) < 3 or all(np.ptp(d) == 0 for d in data):  # no spread: the CI is the point
+    if len(data[0]) < 3:
+        return est, math.nan, math.nan
+    if all(np.ptp(d) == 0 for d in data):  # no spread: the CI is the point
         return est, est, est
     r = __import__("scipy.stats", fromlist=["bootstrap"]).bootstrap(
         data, stat, n_resamples=BOOT_RESAMPLES, method="percentile", paired=paired, vectorized=True, rng=rng)
@@ -218,12 +221,15 @@ def paired(rows: list[dict], kind: str, ref: str = "pid", metric: str = "rms_pos
 
 
 def payload_wind(row: dict) -> bool:
-    """The claim's condition: a heavier plant than the nominal (≥ +10 % mass) and a mean wind of at least 1 N."""
-    return row["mass_f"] >= 1.1 and row["wind_n"] >= 1.0
+    """The claim's condition: a plant at least as heavy as the nominal and a mean wind of at least 1 N (a quarter of
+    the samples)."""
+    return row["mass_f"] >= 1.0 and row["wind_n"] >= 1.0
 
 
-def claim_verdict(ratio: tuple[float, float, float]) -> str:
+def claim_verdict(ratio: tuple[float, float, float], n: int) -> str:
     est, lo, hi = ratio
+    if n < MIN_PAIRS or not (math.isfinite(lo) and math.isfinite(hi)):
+        return f"too few pairs ({n} < {MIN_PAIRS})"
     if hi <= CLAIM_RATIO:
         return "holds (CI below 0.5)"
     if lo > CLAIM_RATIO:
@@ -234,8 +240,10 @@ def claim_verdict(ratio: tuple[float, float, float]) -> str:
 # --- the report -------------------------------------------------------------------------------------------------
 
 
-def _fmt(t: tuple[float, float, float], digits: int = 3) -> str:
-    return f"{t[0]:.{digits}g} [{t[1]:.{digits}g}, {t[2]:.{digits}g}]"
+def _fmt(t: tuple[float, float, float], digits: int = 3, scale: float = 1.0) -> str:
+    if not (math.isfinite(t[1]) and math.isfinite(t[2])):
+        return f"{t[0] * scale:.{digits}g}"
+    return f"{t[0] * scale:.{digits}g} [{t[1] * scale:.{digits}g}, {t[2] * scale:.{digits}g}]"
 
 
 def report_md(rows: list[dict]) -> str:
@@ -251,7 +259,7 @@ def report_md(rows: list[dict]) -> str:
                         ("rms_att_deg", "mean")):
             cell.append(_fmt(s[m][part]) if s[m] else "–")
         e = s["energy_j"]["mean"] if s["energy_j"] else None
-        cell.append(_fmt(tuple(v / 1000 for v in e)) if e else "–")
+        cell.append(_fmt(e, scale=1e-3) if e else "–")
         lines.append("| " + " | ".join(cell) + " |")
     kinds = sorted({r["controller"] for r in rows} - {"pid"})
     lines += ["", "Paired against PID on the same plants (ratio = mean(controller) / mean(PID), 95 % paired "
@@ -263,9 +271,11 @@ def report_md(rows: list[dict]) -> str:
             for subset, where in (("all", None), ("payload + wind", payload_wind)):
                 res = paired(rows, kind, "pid", metric, where)
                 for (case, scen), p in sorted((res or {}).items()):
-                    verdict = claim_verdict(p["ratio"]) if metric == "rms_pos_m" else ""
+                    verdict = claim_verdict(p["ratio"], p["n"]) if metric == "rms_pos_m" else ""
                     label = case + ("" if scen == "paper" else f" / {scen}")
-                    lines.append(f"| {label} | {kind} | {metric} | {subset} | {p['n']} | {_fmt(p['diff'])} | "
+                    unit = "energy_kJ" if metric == "energy_j" else metric
+                    diff = _fmt(p["diff"], scale=1e-3 if metric == "energy_j" else 1.0)
+                    lines.append(f"| {label} | {kind} | {unit} | {subset} | {p['n']} | {diff} | "
                                  f"{_fmt(p['ratio'])} | {p['wins']}/{p['n']} | {verdict} |")
     return "\n".join(lines) + "\n"
 

@@ -117,7 +117,8 @@ def test_the_paired_ratio_decides_the_claim_by_its_ci(factor, verdict):
     est, lo, hi = p["ratio"]
     assert est == pytest.approx(adaptive.mean() / pid.mean()) and lo < est < hi
     assert p["diff"][0] == pytest.approx(adaptive.mean() - pid.mean())
-    assert MC.claim_verdict(p["ratio"]).startswith(verdict)
+    assert MC.claim_verdict(p["ratio"], p["n"]).startswith(verdict)
+    assert MC.claim_verdict(p["ratio"], MC.MIN_PAIRS - 1).startswith("too few pairs")
 
 
 def test_pairs_leave_out_diverged_flights_and_honour_the_subset():
@@ -127,6 +128,8 @@ def test_pairs_leave_out_diverged_flights_and_honour_the_subset():
     sub = MC.paired(pid + ada, "adaptive", where=MC.payload_wind)[("case2", "paper")]
     assert sub["n"] == 4  # even seeds are heavy (1.2) and windy (1.5 N); seed 0 diverged
     assert MC.paired(pid + _rows("adaptive", [0.1], mass=0.8), "adaptive", where=MC.payload_wind) is None
+    two = MC.paired(pid + ada, "adaptive", where=lambda r: r["seed"] in (2, 3))[("case2", "paper")]
+    assert two["n"] == 2 and math.isnan(two["ratio"][1])  # no CI from two pairs
 
 
 def test_the_report_has_a_row_per_cell_and_the_claim_column():
