@@ -124,6 +124,8 @@ _MODE_FLAGS = {m: _AUTO_FLAGS for m in Mode} | {
     Mode.ALTCTL: mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED,
 }
 MANUAL_MODES = (Mode.POSCTL, Mode.ALTCTL)  # flown from MANUAL_CONTROL: need it to enter, NAV_RCL_ACT on its loss
+# modes that cannot be entered without a horizontal position (LAND can: it descends; OFFBOARD: the flight decides)
+NEEDS_POSITION = (Mode.POSCTL, Mode.HOLD, Mode.TAKEOFF, Mode.MISSION, Mode.RTL)
 
 
 class Failsafe(enum.Enum):
@@ -133,6 +135,7 @@ class Failsafe(enum.Enum):
     BATTERY_CRITICAL = "battery critical"
     BATTERY_EMERGENCY = "battery emergency"
     GEOFENCE = "geofence breached"
+    POSITION_LOST = "position lost"
 
 
 class Decision(NamedTuple):
@@ -203,6 +206,8 @@ class Commander:
     mission_available: bool = False  # a mission with at least one item is stored
     offboard_fresh: bool = False  # a valid offboard setpoint arrived within COM_OF_LOSS_T (the flight decides)
     manual_fresh: bool = False  # MANUAL_CONTROL arrived within COM_RC_LOSS_T (the flight decides)
+    position_valid: bool = True  # a horizontal position estimate exists (False: GPS lost, see set_position_valid)
+    posctl_fallback: bool = False  # Position mode fell back to Altitude on a position loss: back when it returns
     battery: BatteryModel = field(default_factory=BatteryModel)
     land: LandDetector = field(default_factory=LandDetector)
     armed_at_s: float = math.nan
@@ -283,7 +288,8 @@ class Commander:
         b = self.battery.state
         if b.remaining <= self.prm["BAT_LOW_THR"]:
             why.append(f"battery low ({100 * b.remaining:.0f}%)")
-        active = [f.value for f in self.failsafes if f is not Failsafe.SIM_LOST or self.sim_alive]
+        active = [f.value for f in self.failsafes if (f is not Failsafe.SIM_LOST or self.sim_alive)
+                  and (f is not Failsafe.POSITION_LOST or self.mode in NEEDS_POSITION)]
         if active:
             why.append("failsafe active: " + ", ".join(sorted(active)))
         if self.terminated:
@@ -355,6 +361,8 @@ class Commander:
             reason = "no manual control input"
         elif mode in (Mode.RTL,) and self.home is None:
             reason = "no home position"
+        elif mode in NEEDS_POSITION and not self.position_valid:
+            reason = "no valid position"
         if reason:
             if not quiet:
                 self.say(SEV_CRITICAL, f"Mode change denied: {reason}")
@@ -411,6 +419,8 @@ class Commander:
             self._failsafe_action(act, now_s, "GCS link lost")
 
     def _failsafe_action(self, act: int, now_s: float, what: str) -> None:
+        if not self.position_valid and act in (P.DLL_ACT_HOLD, P.DLL_ACT_RETURN):
+            act = P.DLL_ACT_LAND  # neither can fly without a position: descend (PX4's mode fallback)
         if act == P.DLL_ACT_HOLD:
             self.set_mode(Mode.HOLD, f"{what}: holding")
         elif act == P.DLL_ACT_RETURN and self.home is not None:
@@ -435,6 +445,37 @@ class Commander:
         elif Failsafe.SIM_LOST in self.failsafes:
             self.failsafes.discard(Failsafe.SIM_LOST)
             self.say(SEV_NOTICE, "Simulator link regained")
+
+    def set_position_valid(self, now_s: float, valid: bool, needs_position: bool) -> None:
+        """The horizontal position estimate was lost or came back (the flight's GPS check, simulated time).
+
+        Lost while flying (PX4 failsafe.cpp mode fallback): Position mode falls back to Altitude mode
+        (``COM_POSCTL_NAVL`` 0) or descends (1); a mode that flies on the position (``needs_position``: Hold,
+        Takeoff, Mission, Return, Land, a position or velocity offboard target) descends — AUTO.LAND flown
+        without a position (PX4's Descend, which PX4 reports as AUTO.LAND too); Altitude mode and an attitude
+        offboard target fly on. Back: the fallback to Altitude returns to Position mode (PX4 re-evaluates the
+        user's intended mode); a descent goes on as a landing where the vehicle is."""
+        if valid == self.position_valid:
+            return
+        self.position_valid = valid
+        if valid:
+            self.failsafes.discard(Failsafe.POSITION_LOST)
+            self.say(SEV_INFO, "Position regained")
+            if self.posctl_fallback and self.mode is Mode.ALTCTL and self.manual_fresh:
+                self.set_mode(Mode.POSCTL, "Position regained: position mode")
+            elif self.mode is Mode.LAND:
+                self.set_mode(Mode.LAND, again=True)  # the navigator lands from here
+            self.posctl_fallback = False
+            return
+        self.failsafes.add(Failsafe.POSITION_LOST)
+        self.say(SEV_CRITICAL, "Failsafe: position lost")
+        if not self.in_air or not needs_position:
+            return
+        if self.mode is Mode.POSCTL and int(self.prm["COM_POSCTL_NAVL"]) == 0:
+            self.posctl_fallback = True
+            self.set_mode(Mode.ALTCTL, "Position lost: altitude mode")
+        else:
+            self.set_mode(Mode.LAND, "Position lost: descending", again=True)
 
     # --- the per-step update --------------------------------------------------------------------------------
     def update(self, now_s: float, dt_s: float, snap: Snapshot, motor_cmd) -> None:

@@ -12,6 +12,11 @@ A motor that does not follow its command: PX4 compares ESC telemetry with the co
 Hz) instead of ESC currents, so a motor commanded at least ``FD_ACT_MOT_THR`` whose rotor turns slower than
 ``FD_ACT_MOT_RAT`` × the nominal steady speed of its command (Eq. 12) for ``FD_ACT_MOT_TOUT`` ms has failed
 (latched until disarming). It is reported, not acted on (PX4's ``COM_ACT_FAIL_ACT`` is not implemented).
+
+Position (:class:`PositionCheck`): a horizontal position is known while a 3-D GPS fix — on the EKF
+(``EKF2_EN`` = 1), an accepted position fusion — is at most ``POSITION_TIMEOUT_S`` old in simulated time (PX4's
+EKF dead-reckons ``EKF2_NOAID_TOUT`` = 5 s before it drops its position). The flight acts on the change
+(``Flight.position_update``, docs/failsafes.md#position-loss).
 """
 
 from __future__ import annotations
@@ -59,6 +64,32 @@ class _Hysteresis:
         return self.state
 
 
+POSITION_TIMEOUT_S = 5.0  # PX4 EKF2_NOAID_TOUT: how long the position outlives the last GPS fix
+GPS_FIX_3D = 3  # MAVLink GPS_FIX_TYPE_3D_FIX
+
+
+class PositionCheck:
+    """Whether a horizontal position is known (module docstring); known until a GPS fix has been seen once (a
+    vehicle without GPS messages, as the in-process tests, flies on its state)."""
+
+    def __init__(self) -> None:
+        self.last_fix_s: float | None = None
+
+    def update(self, now_s: float, fix, ekf=None) -> bool:
+        """``fix``: the latest HIL_GPS (None: none yet), ``ekf``: the running EKF when ``EKF2_EN`` = 1."""
+        if fix is not None and fix.fix_type >= GPS_FIX_3D:
+            t = fix.time_usec * 1e-6
+            if self.last_fix_s is None or t > self.last_fix_s:
+                self.last_fix_s = t
+        if self.last_fix_s is None:
+            return True
+        if ekf is not None and ekf.aligned:
+            from autopilot.estimator.fusion import S_POS_FUSED_T
+
+            return now_s - float(ekf.st[S_POS_FUSED_T]) <= POSITION_TIMEOUT_S
+        return now_s - self.last_fix_s <= POSITION_TIMEOUT_S
+
+
 class FailureDetector:
     """The flags (:attr:`status`, PX4 bits) and the latched critical failure of one arming."""
 
@@ -72,6 +103,8 @@ class FailureDetector:
         self.angles_deg = (0.0, 0.0)  # roll, pitch at the latest update
         self._roll = _Hysteresis()
         self._pitch = _Hysteresis()
+        if not hasattr(self, "position"):  # kept by reset(): the GPS history does not end at disarming
+            self.position = PositionCheck()
 
     @property
     def flags(self) -> list[str]:

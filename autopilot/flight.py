@@ -110,9 +110,24 @@ class Flight:
         """The setpoint source of ``mode``."""
         if mode is Mode.OFFBOARD:
             return self._offboard_slot
-        if mode in MANUAL_MODES:
-            return self.manual
+        if mode in MANUAL_MODES or (mode is Mode.LAND and not self.commander.position_valid):
+            return self.manual  # without a position, Land descends on the altitude law (PX4's Descend)
         return self.navigator
+
+    def needs_position(self, mode: Mode | None = None) -> bool:
+        """``mode`` (the current one: None) flies on the horizontal position (an offboard attitude target and
+        Altitude do not)."""
+        mode = mode or self.commander.mode
+        if mode is Mode.OFFBOARD:
+            t = self.offboard.target
+            return self.bench_source is not None or (t.euler_rad is None and t.body_rates_rad_s is None)
+        return mode is not Mode.ALTCTL
+
+    def position_update(self, now_s: float, valid: bool) -> None:
+        """Whether a horizontal position is known this step (the GPS check): its loss and return act as
+        :meth:`Commander.set_position_valid` says (docs/failsafes.md, position loss)."""
+        if valid != self.commander.position_valid:
+            self.commander.set_position_valid(now_s, valid, self.needs_position())
 
     # --- where things are -----------------------------------------------------------------------------------
     @property
@@ -161,6 +176,10 @@ class Flight:
     def set_mode(self, mode: Mode | None, now_s: float) -> Decision:
         """A mode request (DO_SET_MODE, SET_MODE, MISSION_START…); MISSION is refused when the mission leaves the
         geofence (DENIED, with the offending item in a STATUSTEXT)."""
+        c = self.commander
+        if mode is Mode.OFFBOARD and not c.position_valid and c.mode is not mode and self.needs_position(mode):
+            c.say(cmdr.SEV_CRITICAL, "Mode change denied: no valid position")
+            return denied("no valid position")
         if mode is Mode.MISSION and self.commander.mission_available:
             refused = self.fence_guard.refuse_mission("Mission start")
             if refused is not None:

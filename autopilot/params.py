@@ -143,6 +143,8 @@ VEHICLE_PARAMS: tuple[ParamDecl, ...] = (
     _i("NAV_RCL_ACT", 2, 1, 6, "", "manual control loss action: 1 hold, 2 return, 3 land, 5 terminate, 6 disarm",
        allowed=(1, 2, 3, 5, 6)),
     _f("MAN_DEADZONE", 0.1, 0.0, 1.0, "norm", "stick deadzone around centre"),
+    _i("COM_POSCTL_NAVL", 0, 0, 1, "",
+       "position loss in Position mode: 0 Altitude mode, 1 descend (land without a position)"),
     _f("MPC_VEL_MANUAL", 5.0, 0.5, 20.0, "m/s", "Position mode: horizontal speed at full stick"),
     _f("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "Position and Altitude modes: climb rate at full throttle"),
     _f("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "Position and Altitude modes: descent rate at zero throttle"),

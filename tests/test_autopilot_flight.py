@@ -489,3 +489,107 @@ def test_altitude_mode_takes_over_from_position_mode_without_a_thrust_jump():
     assert s.f.ref.attitude[3] == pytest.approx(before, rel=1e-6), "the thrust in N it flew last step"
     z = s.fly(3.0, throttle=0.5)[:, 2]
     assert abs(z[-1] - z_ref) < 0.04, f"holds the altitude it took over: {z[-1]:.3f} vs {z_ref:.3f} (measured 0.025)"
+
+
+# --- position (GPS) loss (issue 11) ---------------------------------------------------------------------------
+
+
+def test_position_check_times_out_after_the_last_fix_in_simulated_time():
+    """PositionCheck: known until a fix was seen; then valid while the latest 3-D fix is at most 5 s old (PX4's
+    EKF2_NOAID_TOUT), on the EKF while its position fusion is; a 2-D fix or an old fix does not renew it."""
+    from types import SimpleNamespace as NS
+
+    from autopilot.failure_detector import POSITION_TIMEOUT_S, PositionCheck
+
+    pc = PositionCheck()
+    assert pc.update(100.0, None), "no GPS seen yet: the flight's own state counts"
+    fix = NS(fix_type=3, time_usec=10_000_000)
+    assert pc.update(10.0, fix) and pc.update(10.0 + POSITION_TIMEOUT_S, fix)
+    assert not pc.update(10.0 + POSITION_TIMEOUT_S + 0.004, fix), "the same fix, 5 s old: lost"
+    assert not pc.update(16.0, NS(fix_type=0, time_usec=16_000_000)), "GPS off: no fix"
+    assert not pc.update(16.0, NS(fix_type=3, time_usec=9_000_000)), "an older fix does not renew it"
+    assert pc.update(16.1, NS(fix_type=3, time_usec=16_100_000)), "a new fix: back"
+    ekf = NS(aligned=True, st=np.zeros(16))
+    ekf.st[6] = 10.0  # S_POS_FUSED_T: the last accepted position fusion, 6.1 s before
+    assert not pc.update(16.1, None, ekf), "the EKF rejects the fixes (stuck, wrong): its position is stale"
+
+
+def _hover(s: "PlantSim", **params):
+    """Take off (NAV_TAKEOFF to MIS_TAKEOFF_ALT) and hold, on the plant."""
+    for k, v in params.items():
+        s.store.set(k, v, force=True)
+    s.fly(0.02)
+    assert s.f.takeoff(s.t).ok and s.f.arm(s.t).ok
+    s.fly(5.0)
+    assert s.c.mode is Mode.HOLD and s.plant.x[2] < -2.0
+
+
+def test_position_loss_in_hold_descends_level_and_lands():
+    """GPS lost in an auto mode (PX4's mode fallback: Land needs a position, so Descend): the vehicle reports
+    AUTO.LAND, descends at MPC_LAND_SPEED on the altitude law, level, with the horizontal not held (it drifts
+    with the wind), lands and disarms; modes that need a position are refused meanwhile, Altitude is not."""
+    s = PlantSim()
+    _hover(s)
+    s.c.drain_outbox()
+    s.f.position_update(s.t, False)
+    said = [t for _, t in s.c.drain_outbox()]
+    assert said == ["Failsafe: position lost", "Position lost: descending"], said
+    assert s.c.mode is Mode.LAND and s.f.source(Mode.LAND) is s.f.manual
+    assert s.c.system_status() == M.MAV_STATE_CRITICAL
+    z0, p0 = s.plant.x[2], s.plant.x[0:3].copy()
+    s.fly(1.5)
+    sink = (s.plant.x[2] - z0) / 1.5
+    assert sink == pytest.approx(s.store["MPC_LAND_SPEED"], rel=0.25), f"descends at MPC_LAND_SPEED: {sink:.2f}"
+    assert s.f.ref.attitude is not None and s.f.ref.attitude[0] == s.f.ref.attitude[1] == 0.0, "level"
+    for mode in (Mode.HOLD, Mode.RTL, Mode.TAKEOFF):
+        assert s.c.request_mode(mode, s.t).reason == "no valid position", mode
+    end = s.t + 15.0
+    while s.c.armed and s.t < end:
+        s.fly(0.5)
+    assert not s.c.armed and s.plant.x[2] > -0.05, "landed and disarmed"
+    assert s.plant.x[0] - p0[0] > 1.0, "the wind (north) carried it: the position was not held"
+
+
+def test_position_loss_in_position_mode_falls_back_to_altitude_and_back():
+    """COM_POSCTL_NAVL = 0 (PX4's default): Position mode → Altitude mode while the GPS is lost, back to
+    Position mode when it returns; 1: descend."""
+    s = PlantSim()
+    s.fly(0.02, throttle=0.5)
+    assert s.f.set_mode(Mode.POSCTL, s.t).ok and s.f.arm(s.t).ok
+    s.fly(1.0, throttle=1.0)
+    s.fly(2.0, throttle=0.5)
+    s.c.drain_outbox()
+    s.f.position_update(s.t, False)
+    s.fly(0.02, throttle=0.5)
+    assert s.c.mode is Mode.ALTCTL
+    assert [t for _, t in s.c.drain_outbox()] == ["Failsafe: position lost", "Position lost: altitude mode"]
+    z = s.fly(2.0, throttle=0.5)[:, 2]
+    err = abs(z[-1] - s.f.manual.ref_ned_m[2])
+    assert err < 0.075, f"Altitude mode holds the altitude it took over: {err:.3f} m off (measured 0.049)"
+    s.f.position_update(s.t, True)
+    s.fly(0.02, throttle=0.5)
+    assert s.c.mode is Mode.POSCTL and not s.c.failsafes
+    assert [t for _, t in s.c.drain_outbox()] == ["Position regained", "Position regained: position mode"]
+    s.store.set("COM_POSCTL_NAVL", 1, force=True)
+    s.f.position_update(s.t, False)
+    assert s.c.mode is Mode.LAND and s.f.source(Mode.LAND) is s.f.manual
+
+
+def test_position_loss_leaves_altitude_mode_and_offboard_attitude_flying_and_gates_arming():
+    from autopilot.setpoints.manual import Sticks
+    from autopilot.setpoints.offboard import OffboardTarget
+
+    s = Sim()
+    s.step(2)
+    s.f.position_update(s.t, False)
+    assert s.c.mode is Mode.HOLD, "on the ground: no action"
+    assert not s.f.arm(s.t).ok and "position lost" in s.c.drain_outbox()[-1][1], "Hold needs a position"
+    s.f.offboard_setpoint(OffboardTarget(p_ned_m=np.array([0.0, 0.0, -2.0]), yaw_rad=0.0, wall_s=s.t))
+    assert not s.f.set_mode(Mode.OFFBOARD, s.t).ok, "a position target needs a position"
+    s.f.offboard_setpoint(OffboardTarget(euler_rad=np.zeros(3), yaw_rad=0.0, thrust_01=0.5, wall_s=s.t))
+    assert s.f.set_mode(Mode.OFFBOARD, s.t).ok, "an attitude target does not"
+    s.f.manual_input(Sticks(wall_s=s.t))
+    assert s.f.set_mode(Mode.ALTCTL, s.t).ok and s.f.arm(s.t).ok, "Altitude mode arms without a position"
+    s.f.position_update(s.t, True)
+    s.f.position_update(s.t, False)
+    assert s.c.mode is Mode.ALTCTL

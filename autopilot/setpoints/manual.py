@@ -16,6 +16,9 @@ integrated into the altitude and heading references, so centred sticks hold alti
   SMC_K_Z, SMC_LAM_Z, SMC_PHI, ADP_T_ETA, ADP_ETA_MAX) and Eq. (32)'s T = m (g − u_z) / (cos φ_d cos θ_d);
   the adaptive estimate starts where the previous mode's thrust leaves it (no jump on entry).
 
+- **Descend** (PX4's Descend, reported as AUTO.LAND; the flight's Land while no position is known): Altitude
+  mode's law with the sticks ignored: level, the heading held, down at ``MPC_LAND_SPEED``.
+
 On the ground the vehicle takes off once the throttle is above 62.5 % (PX4). Input older than ``COM_RC_LOSS_T``
 (wall clock) is lost: ``NAV_RCL_ACT`` (1 hold, 2 return, 3 land, 5 terminate, 6 disarm).
 """
@@ -108,14 +111,17 @@ class ManualControl:
         return self.sticks.throttle > TAKEOFF_THROTTLE
 
     def activate(self, mode: Mode, now_s: float, here_ned_m: np.ndarray, yaw_here_rad: float) -> None:  # noqa: ARG002
-        self.mode = mode if mode is Mode.ALTCTL else Mode.POSCTL
+        self.mode = mode if mode in (Mode.ALTCTL, Mode.LAND) else Mode.POSCTL  # LAND: descend (no position)
         self.ref_ned_m = np.array(here_ned_m, dtype=np.float64)
         self.yaw_rad = yaw_here_rad
         self.eta_z = math.nan  # set from the last thrust on the first Altitude step (bumpless)
 
     def _rates(self) -> tuple[float, float, float, float]:
-        """(forward, right, vertical NED m/s, yaw rad/s) of the current sticks after the deadzone."""
+        """(forward, right, vertical NED m/s, yaw rad/s) of the current sticks after the deadzone; descending,
+        level at ``MPC_LAND_SPEED`` whatever the sticks say."""
         s, prm = self.sticks, self.prm
+        if self.mode is Mode.LAND:
+            return 0.0, 0.0, prm["MPC_LAND_SPEED"], 0.0
         zone = prm["MAN_DEADZONE"]
         climb = _dead(2.0 * s.throttle - 1.0, zone)
         vz = -climb * (prm["MPC_Z_VEL_MAX_UP"] if climb > 0 else prm["MPC_Z_VEL_MAX_DN"])  # NED: up is −z
@@ -127,7 +133,7 @@ class ManualControl:
         dt = self.dt_s
         fwd, right, vz, yaw_rate = self._rates()
         self.yaw_rad = math.remainder(self.yaw_rad + yaw_rate * dt, 2 * math.pi)
-        if self.mode is Mode.ALTCTL and meas is not None:
+        if self.mode is not Mode.POSCTL and meas is not None:
             return self._altitude(meas, fwd, right, vz)
         c, sn = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
         vmax = self.prm["MPC_VEL_MANUAL"]
@@ -152,10 +158,13 @@ class ManualControl:
         s = de + lam * e  # Eq. (18)
         sw = k * _sat(s, width)
         tilt = math.cos(phi_d) * math.cos(theta_d)
-        if not math.isfinite(self.eta_z):  # bumpless: the first thrust equals the previous mode's
+        if not math.isfinite(self.eta_z):
+            # bumpless: η̂ such that the law, with the reference at rest where it is, asks for the thrust the previous
+            # mode flew last step; a climb or descent the sticks (or Descend) ask for then acts from that thrust
             t_prev = self.last_thrust_n()
-            u_prev = g - t_prev * tilt / m if math.isfinite(t_prev) else -sw - lam * de
-            self.eta_z = -u_prev - sw - lam * de
+            sw0, de0 = k * _sat(vz + lam * e, width), vz
+            u_prev = g - t_prev * tilt / m if math.isfinite(t_prev) else -sw0 - lam * de0
+            self.eta_z = -u_prev - sw0 - lam * de0
         u = -sw - self.eta_z - lam * de  # Eq. (21)
         eta_max = prm["ADP_ETA_MAX"]
         self.eta_z = min(max(self.eta_z + dt * prm["ADP_T_ETA"] * s, -eta_max), eta_max)  # Eq. (24)
