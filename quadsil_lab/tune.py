@@ -1,18 +1,28 @@
-"""`quadsil tune`: a fair tuning of every controller — same optimizer, same cost, same training trajectory.
+"""`quadsil tune`: a fair tuning of every controller — same optimizer, same budget, same cost, same training flights.
 
 The paper tuned its PID "by trial and error" and compared it with hand-picked adaptive gains. quadsil instead tunes
-each controller kind (adaptive, non-adaptive, PID) with scipy's bounded Nelder–Mead in log-gain space, from the
-same kind of starting point (the table defaults), with the same budget of closed-loop evaluations, on a training
-trajectory that is neither case study: a 3D chain of straight constant-speed legs at 0.5–1.5 m/s with climbs and
-descents, flown in the `paper` scenario (drag, disturbances) with a training seed the case studies do not use.
+each controller kind (adaptive, non-adaptive, PID, geometric SE(3)) in log-gain space with one optimizer, from the
+same kind of starting point (the table defaults, or ``--start default``: the shipped preset), with the same budget
+of closed-loop evaluations, on a training trajectory that is neither case study: a 3D chain of straight
+constant-speed legs at 0.5–1.5 m/s with climbs and descents, flown in the `paper` scenario (drag, disturbances).
+
+Optimizers (``--optimizer``): ``nelder-mead`` (scipy's bounded Nelder–Mead, restarted ``--rounds`` times from the
+best point: local) or ``cma`` (CMA-ES from the `cma` package, bounded, population ``--popsize``, seeded by
+``--cma-seed``: global). Either spends ``--evals × --rounds`` evaluations per kind.
+
+Seeds: one evaluation flies the training trajectory once per training seed (``--train-seeds``, disturbance
+streams the case studies do not use) and averages the costs; the result is then scored on held-out test seeds
+(``--test-seeds``) that the optimizer never saw, as are the start point and the shipped `default` preset.
 
 Cost (lower is better): RMS position error + 0.2 · max position error + 0.1 · RMS torque [N·m] (the last term
 punishes chattering); a diverged run costs 100 + the fraction of the run it did not survive.
 
-Nothing is written unless asked: ``--write PATH`` stores the result (values, costs, the command) as JSON at PATH,
-merged over PATH's previous content or, for a new file, over the shipped preset (so tuning one kind keeps the
-others). The shipped `default` preset is the data file autopilot/control/tuned_default.json, read by
-autopilot.control.gains at import; a developer updates it from a source checkout by naming that file:
+Nothing is written unless asked: ``--write PATH`` stores the result (values, train and test costs, the command) as
+JSON at PATH, merged over PATH's previous content or, for a new file, over the shipped preset (so tuning one kind
+keeps the others). A kind's result replaces the preset it would supersede only if its held-out test cost is lower
+than that preset's; otherwise the old entry stays and the output says so. The shipped `default` preset is the
+data file autopilot/control/tuned_default.json, read by autopilot.control.gains at import; a developer updates it
+from a source checkout by naming that file:
 
     quadsil tune --write autopilot/control/tuned_default.json
 
@@ -28,6 +38,7 @@ import sys
 import time
 from pathlib import Path
 
+import cma
 import numpy as np
 from scipy.optimize import minimize
 
@@ -36,6 +47,9 @@ from autopilot.control import gains as G
 from quadsil_lab.closed_loop import run_case
 
 TRAIN_SEED = 12345
+TRAIN_SEEDS = (12345, 12346)
+TEST_SEEDS = (31001, 31002, 31003)  # held out: never flown by the optimizer
+OPTIMIZERS = ("nelder-mead", "cma")
 CONTROL_RATE_HZ = 250.0
 # (north, east, down) waypoints relative to the start and the speed of the leg that reaches each one
 TRAIN_LEGS = (
@@ -55,7 +69,11 @@ TUNED = {
                     "TD_R_POS", "TD_R_VEL", "MOT_TAU"),
     "pid": ("PID_XY_P", "PID_XY_I", "PID_XY_D", "PID_Z_P", "PID_Z_I", "PID_Z_D", "PID_RP_P", "PID_RP_I",
             "PID_RP_D", "TD_R_POS", "TD_R_VEL", "MOT_TAU"),
+    "se3": ("SE3_KX_XY", "SE3_KX_Z", "SE3_KV_XY", "SE3_KV_Z", "SE3_KR_RP", "SE3_KW_RP", "SE3_KR_Y", "SE3_KW_Y",
+            "TD_R_POS", "TD_R_VEL", "MOT_TAU"),
 }
+assert set(TUNED) == set(KINDS)
+FIXED = {"MOT_LAG_COMP": 1}  # every kind gets the same motor-lag compensation
 
 
 def training_reference(rate_hz: float = CONTROL_RATE_HZ) -> np.ndarray:
@@ -72,14 +90,21 @@ def training_reference(rate_hz: float = CONTROL_RATE_HZ) -> np.ndarray:
     return np.array(rows)
 
 
-def cost_of(kind: str, values: dict, ref: np.ndarray) -> float:
+def flight_cost(kind: str, values: dict, ref: np.ndarray, seed: int) -> float:
+    """The cost of one flight of the training trajectory with disturbance seed ``seed``, ``values`` over the
+    `default` preset (every tuned gain is in ``values``, the preset holds no others)."""
     duration = len(ref) / CONTROL_RATE_HZ
-    r = run_case("train", kind, "default", "paper", duration_s=duration, seed=TRAIN_SEED, overrides=values,
+    r = run_case("train", kind, "default", "paper", duration_s=duration, seed=seed, overrides=values,
                  reference=ref, log_every=5)
     if r.diverged:
         return 100.0 + (1.0 - r.sim_s / duration)
     m = r.metrics
     return m.rms_pos_err_m + 0.2 * m.max_pos_err_m + 0.1 * m.rms_torque_nm
+
+
+def cost_of(kind: str, values: dict, ref: np.ndarray, seeds=(TRAIN_SEED,)) -> float:
+    """The mean flight cost over ``seeds``."""
+    return float(np.mean([flight_cost(kind, values, ref, s) for s in seeds]))
 
 
 def _bounds(name: str) -> tuple[float, float]:
@@ -88,67 +113,144 @@ def _bounds(name: str) -> tuple[float, float]:
     return math.log(lo), math.log(p.max)
 
 
-def tune_kind(kind: str, max_evals: int, ref: np.ndarray, rounds: int = 2, log=print) -> dict:
-    """Bounded Nelder–Mead in log-gain space, restarted ``rounds`` times from the best point (a fresh simplex
-    escapes the collapsed one); ``max_evals`` closed-loop evaluations per round."""
-    names = TUNED[kind]
-    start = G.defaults()
-    x = np.array([math.log(max(start[n], 1e-3)) for n in names])
-    bounds = [_bounds(n) for n in names]
-    lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
-    fixed = {"MOT_LAG_COMP": 1}  # every kind gets the same motor-lag compensation
-    best = {"cost": math.inf, "values": None, "x": x}
-    evals = [0]
+def start_values(kind: str, start: str = "table") -> dict[str, float]:
+    """The tuned gains' start: the gain table's defaults ('table') or the shipped `default` preset ('default')."""
+    src = G.defaults() if start == "table" else G.preset_values("default", kind)
+    return {n: float(src[n]) for n in TUNED[kind]}
 
-    def f(x):
-        values = {n: float(math.exp(v)) for n, v in zip(names, x, strict=True)} | fixed
+
+class _Objective:
+    """Log-gain vector → mean training cost; counts evaluations and keeps the best point."""
+
+    def __init__(self, kind: str, ref: np.ndarray, seeds, log):
+        self.kind, self.ref, self.seeds, self.log = kind, ref, tuple(seeds), log
+        self.names = TUNED[kind]
+        self.evals = 0
+        self.best = {"cost": math.inf, "values": None, "x": None}
+
+    def values(self, x) -> dict[str, float]:
+        return {n: float(math.exp(v)) for n, v in zip(self.names, x, strict=True)} | FIXED
+
+    def __call__(self, x) -> float:
+        values = self.values(x)
         try:
-            c = cost_of(kind, values, ref)
+            c = cost_of(self.kind, values, self.ref, self.seeds)
         except ValueError:  # outside a gain's declared range
             c = 1e3
-        evals[0] += 1
-        if c < best["cost"]:
-            best.update(cost=c, values=values, x=np.array(x))
-            log(f"  {kind:11s} eval {evals[0]:4d}  cost {c:.4f}  (best)")
+        self.evals += 1
+        if c < self.best["cost"]:
+            self.best.update(cost=c, values=values, x=np.array(x, dtype=float))
+            self.log(f"  {self.kind:11s} eval {self.evals:4d}  cost {c:.4f}  (best)")
         return c
 
+
+def tune_kind(kind: str, max_evals: int, ref: np.ndarray, rounds: int = 2, log=print, seeds=(TRAIN_SEED,),
+              start: str = "table") -> dict:
+    """Bounded Nelder–Mead in log-gain space, restarted ``rounds`` times from the best point (a fresh simplex
+    escapes the collapsed one); ``max_evals`` closed-loop evaluations per round."""
+    f = _Objective(kind, ref, seeds, log)
+    x = np.array([math.log(max(v, 1e-3)) for v in start_values(kind, start).values()])
+    bounds = [_bounds(n) for n in f.names]
+    lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
     c0 = f(x)
     for _ in range(rounds):
-        x = best["x"]
+        x = f.best["x"]
         # initial simplex: each gain ×1.65 (0.5 in log space) — scipy's default 5 % steps barely move a log gain
         simplex = np.clip(np.vstack([x, x + SIMPLEX_STEP * np.eye(len(x))]), lo, hi)
         minimize(f, x, method="Nelder-Mead", bounds=bounds,
                  options={"maxfev": max_evals, "xatol": 1e-3, "fatol": 1e-5, "adaptive": True,
                           "initial_simplex": simplex})
-    return {"cost": best["cost"], "start_cost": c0, "evaluations": evals[0], "values": best["values"]}
+    return {"cost": f.best["cost"], "start_cost": c0, "evaluations": f.evals, "values": f.best["values"]}
+
+
+def tune_kind_cma(kind: str, budget: int, ref: np.ndarray, seeds=TRAIN_SEEDS, popsize: int = 8,
+                  sigma0: float = SIMPLEX_STEP, cma_seed: int = 1, start: str = "table", log=print) -> dict:
+    """CMA-ES in log-gain space within the gains' declared ranges: at most ``budget`` evaluations (whole
+    generations of ``popsize``), step size ``sigma0`` (0.5 = ×1.65 per gain), seeded by ``cma_seed``."""
+    f = _Objective(kind, ref, seeds, log)
+    x0 = np.array([math.log(max(v, 1e-3)) for v in start_values(kind, start).values()])
+    bounds = [_bounds(n) for n in f.names]
+    c0 = f(x0)
+    opts = {"bounds": [[b[0] for b in bounds], [b[1] for b in bounds]], "popsize": popsize,
+            "maxfevals": budget - 1, "seed": cma_seed, "verbose": -9}
+    es = cma.CMAEvolutionStrategy(x0, sigma0, opts)
+    while not es.stop() and f.evals + popsize <= budget:
+        xs = es.ask()
+        es.tell(xs, [f(x) for x in xs])
+    return {"cost": f.best["cost"], "start_cost": c0, "evaluations": f.evals, "values": f.best["values"]}
+
+
+def held_out(kind: str, values: dict, ref: np.ndarray, seeds=TEST_SEEDS) -> float:
+    """The mean cost on the held-out test seeds."""
+    return cost_of(kind, values, ref, seeds)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadsil tune", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--controllers", nargs="+", default=list(KINDS), choices=KINDS)
+    ap.add_argument("--optimizer", default="nelder-mead", choices=OPTIMIZERS)
     ap.add_argument("--evals", type=int, default=150, help="closed-loop evaluations per round (same for all)")
-    ap.add_argument("--rounds", type=int, default=2, help="Nelder-Mead restarts from the best point (same for all)")
+    ap.add_argument("--rounds", type=int, default=2, help="Nelder-Mead restarts from the best point (same for all); "
+                    "cma: the budget is evals x rounds")
+    ap.add_argument("--train-seeds", type=int, nargs="+", default=list(TRAIN_SEEDS))
+    ap.add_argument("--test-seeds", type=int, nargs="+", default=list(TEST_SEEDS))
+    ap.add_argument("--start", choices=("table", "default"), default="table",
+                    help="start point: the gain table's defaults or the shipped default preset")
+    ap.add_argument("--popsize", type=int, default=8, help="cma population size")
+    ap.add_argument("--sigma0", type=float, default=SIMPLEX_STEP, help="cma initial step in log-gain space")
+    ap.add_argument("--cma-seed", type=int, default=1)
     ap.add_argument("--write", type=Path, default=None, metavar="PATH",
                     help="store the result as JSON at PATH (the shipped preset: autopilot/control/tuned_default.json "
                     "in a source checkout)")
     a = ap.parse_args(argv)
+    if a.evals < 1 or a.rounds < 1 or a.popsize < 2 or not (0.0 < a.sigma0 < 10.0):
+        ap.error("--evals, --rounds must be >= 1, --popsize >= 2, 0 < --sigma0 < 10")
+    if set(a.train_seeds) & set(a.test_seeds):
+        ap.error("training and test seeds must differ (the test set is held out)")
     ref = training_reference()
-    print(f"training trajectory: {len(ref) / CONTROL_RATE_HZ:.1f} s, {len(TRAIN_LEGS)} legs, seed {TRAIN_SEED}, "
-          f"{a.rounds} x {a.evals} evaluations per controller")
+    budget = a.evals * a.rounds
+    print(f"training trajectory: {len(ref) / CONTROL_RATE_HZ:.1f} s, {len(TRAIN_LEGS)} legs; {a.optimizer}, "
+          f"{budget} evaluations per controller x {len(a.train_seeds)} training seeds {a.train_seeds}; "
+          f"held-out test seeds {a.test_seeds}")
     base = a.write if a.write is not None and a.write.exists() else G.TUNED_FILE
     result = json.loads(base.read_text()) if base.exists() else {}
+    command = ("quadsil tune" + (f" --write {a.write}" if a.write else "") + f" --optimizer {a.optimizer}"
+               f" --evals {a.evals} --rounds {a.rounds} --start {a.start}"
+               f" --train-seeds {' '.join(map(str, a.train_seeds))} --test-seeds {' '.join(map(str, a.test_seeds))}"
+               + (f" --popsize {a.popsize} --sigma0 {a.sigma0:g} --cma-seed {a.cma_seed}"
+                  if a.optimizer == "cma" else ""))
     t0 = time.perf_counter()
+    summary = []
     for kind in a.controllers:
-        r = tune_kind(kind, a.evals, ref, a.rounds)
-        print(f"{kind}: cost {r['start_cost']:.4f} -> {r['cost']:.4f} in {r['evaluations']} evaluations")
+        tk = time.perf_counter()
+        if a.optimizer == "cma":
+            r = tune_kind_cma(kind, budget, ref, a.train_seeds, a.popsize, a.sigma0, a.cma_seed, a.start)
+        else:
+            r = tune_kind(kind, a.evals, ref, a.rounds, seeds=a.train_seeds, start=a.start)
+        start = start_values(kind, a.start) | FIXED
+        r["test_cost"] = held_out(kind, r["values"], ref, a.test_seeds)
+        r["start_test_cost"] = held_out(kind, start, ref, a.test_seeds)
+        incumbent_test = held_out(kind, {n: G.preset_values("default", kind)[n] for n in TUNED[kind]} | FIXED, ref,
+                                  a.test_seeds)
+        r.update(optimizer=a.optimizer, command=command, train_seeds=list(a.train_seeds),
+                 test_seeds=list(a.test_seeds), wall_s=round(time.perf_counter() - tk, 1))
+        better = r["test_cost"] < incumbent_test
+        print(f"{kind}: train {r['start_cost']:.4f} -> {r['cost']:.4f} in {r['evaluations']} evaluations; "
+              f"test {r['start_test_cost']:.4f} -> {r['test_cost']:.4f} (shipped default: {incumbent_test:.4f})"
+              f"{'' if better else ' - not better on the test seeds: the shipped entry stays'}")
         print("  " + ", ".join(f"{k}={v:.4g}" for k, v in r["values"].items()))
-        result[kind] = r
+        summary.append((kind, r["start_cost"], r["cost"], r["start_test_cost"], r["test_cost"], incumbent_test))
+        if better:
+            result[kind] = r
+    print(f"\n{'kind':11s} {'train start':>11s} {'train tuned':>11s} {'test start':>10s} {'test tuned':>10s} "
+          f"{'test shipped':>12s}")
+    for row in summary:
+        print(f"{row[0]:11s} {row[1]:11.4f} {row[2]:11.4f} {row[3]:10.4f} {row[4]:10.4f} {row[5]:12.4f}")
     result["_about"] = {
-        "command": f"quadsil tune{f' --write {a.write}' if a.write else ''} --evals {a.evals} --rounds {a.rounds}",
-        "optimizer": "scipy.optimize.minimize Nelder-Mead (bounded, adaptive), log-gain space",
-        "cost": "rms_pos_m + 0.2 max_pos_m + 0.1 rms_torque_nm on the training trajectory",
-        "training_seed": TRAIN_SEED,
+        "command": command,
+        "optimizer": "each kind's entry names its optimizer, seeds and command",
+        "cost": "mean over the seeds of rms_pos_m + 0.2 max_pos_m + 0.1 rms_torque_nm on the training trajectory",
     }
     print(f"tuning took {time.perf_counter() - t0:.0f} s")
     if a.write is not None:

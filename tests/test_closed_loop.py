@@ -85,3 +85,59 @@ def test_the_adaptive_estimates_are_logged_not_zeros():
     r = run_case("case2", "adaptive", "default", "paper", duration_s=2.0)
     # measured (seed 0): max |η̂| 0.114 m/s², max |ζ̂| 32.0 rad/s² over the first 2 s; bounds 1/1.5 of those
     assert np.abs(r.log["eta_hat"]).max() > 0.114 / 1.5 and np.abs(r.log["zeta_hat"]).max() > 32.0 / 1.5
+
+
+# ---- quadsil tune: the optimizers' budget and the held-out rule, on a stand-in cost (no flights) ----
+
+def _bowl(target_scale):
+    """A stand-in for the closed-loop cost: squared log-distance of the tuned gains from target_scale × defaults."""
+    from autopilot.control import gains as G
+    from quadsil_lab import tune
+
+    def cost(kind, values, ref, seeds=()):
+        d = G.defaults()
+        return float(sum((np.log(values[n]) - np.log(target_scale * max(d[n], 1e-3))) ** 2 for n in tune.TUNED[kind]))
+    return cost
+
+
+@pytest.mark.parametrize("kind", ["adaptive", "nonadaptive", "pid", "se3"])
+def test_cma_spends_the_same_budget_on_every_kind_within_the_declared_ranges(kind, monkeypatch):
+    from autopilot.control import gains as G
+    from quadsil_lab import tune
+
+    monkeypatch.setattr(tune, "cost_of", _bowl(3.0))
+    r = tune.tune_kind_cma(kind, budget=1 + 5 * 6, ref=np.zeros((10, 3)), popsize=6, cma_seed=3, log=lambda s: None)
+    assert r["evaluations"] == 31  # the start + five whole generations, the same for every kind
+    assert r["cost"] < 0.8 * r["start_cost"]  # the start is 3x off in every gain: log(3)^2 per gain
+    for n, v in r["values"].items():
+        p = G.PARAM_BY_NAME[n]
+        assert p.min <= v <= p.max
+    assert r["values"]["MOT_LAG_COMP"] == 1
+
+
+def test_tune_writes_a_kind_only_when_it_beats_the_shipped_preset_on_the_held_out_seeds(monkeypatch, tmp_path):
+    import json
+
+    from quadsil_lab import tune
+
+    bowl = _bowl(3.0)
+    monkeypatch.setattr(tune, "cost_of", bowl)
+    # on the test seeds se3 scores as in training, pid the opposite way (its tuned values generalise worse)
+    monkeypatch.setattr(tune, "held_out", lambda kind, values, ref, seeds: bowl(kind, values, ref) * (
+        1.0 if kind == "se3" else -1.0))
+    out = tmp_path / "tuned.json"
+    shipped = json.loads(tune.G.TUNED_FILE.read_text())
+    assert tune.main(["--controllers", "pid", "se3", "--optimizer", "cma", "--evals", "31", "--rounds", "1",
+                      "--popsize", "6", "--write", str(out)]) == 0
+    got = json.loads(out.read_text())
+    assert got["pid"] == shipped["pid"]  # not better on the test seeds: the shipped entry stays
+    assert got["se3"]["optimizer"] == "cma" and got["se3"]["evaluations"] == 31
+    assert got["se3"]["test_cost"] < got["se3"]["start_test_cost"]
+    assert got["adaptive"] == shipped["adaptive"]  # kinds not tuned are kept
+
+
+def test_tune_refuses_overlapping_train_and_test_seeds():
+    from quadsil_lab import tune
+
+    with pytest.raises(SystemExit):
+        tune.main(["--train-seeds", "1", "2", "--test-seeds", "2", "3"])
