@@ -175,3 +175,21 @@ def test_linearised_hover_response_follows_the_gains(axis, overrides):
     np.testing.assert_allclose(e, lin, atol=0.05 * e0)  # the whole trajectory, to 5 % of the step
     if axis == "yaw":  # decoupled at hover: the position stays put
         assert np.abs(ps).max() < 4e-5  # measured 2.6e-5 m (z: the motors' ω² thrust through the yaw differential)
+
+
+def test_ctrl_type_3_is_se3_with_its_preset_gains_and_4_is_refused():
+    """The autopilot's CTRL_TYPE selects the kind by its index in KINDS; the host rebuilds and reloads the preset."""
+    from autopilot import params as P
+    from autopilot.control import gains
+    from autopilot.control.host import ControllerHost
+
+    store = P.ParamStore(P.default_table())
+    host = ControllerHost(store, 0.004, None, flying=lambda: False)
+    assert gains.KINDS.index("se3") == 3
+    assert store.set("CTRL_TYPE", 3, P.INT32).ok
+    assert host.kind == "se3" and host.controller.kind == "se3"
+    assert host.gain_values()["SE3_KR_RP"] == gains.preset_values("default", "se3")["SE3_KR_RP"]
+    assert store.set("CTRL_PRESET", 1, P.INT32).ok  # paper: the PID's stand-in values on SE(3)'s PD
+    assert store["SE3_KR_RP"] == pytest.approx(100.0) and store["MOT_LAG_COMP"] == 0
+    res = store.set("CTRL_TYPE", 4, P.INT32)
+    assert not res.ok and host.kind == "se3"
