@@ -133,9 +133,9 @@ class ControllerHost:
         """The attitude loop's setpoint of the latest control step (computed once per step), None when the
         controller reports none.
 
-        Θ_d is the attitude reference (Eqs. 30–31), the rates are the command-filtered Ω_c (Eq. 40; the PID's
-        rate reference Ω_r), the thrust is the wanted collective thrust T (Eq. 32) as a fraction 0..1 of the
-        nominal model's maximum thrust (4 b ω_max²).
+        Θ_d is the attitude reference (Eqs. 30–31), the rates are the command-filtered Ω_c (Eq. 40; se3's
+        command-filtered W(Θ_d)⁻¹Θ̇_d; the PID's rate reference Ω_r), the thrust is the wanted collective thrust
+        T (Eq. 32; se3's Eq. 15) as a fraction 0..1 of the nominal model's maximum thrust (4 b ω_max²).
         """
         if self._sp_cache is not None and self._sp_cache[0] == now_s:
             return self._sp_cache[1]
