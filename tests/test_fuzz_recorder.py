@@ -15,6 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from gcs_scripts.recording import read_mcap
+from gcs_scripts.report_data import load_recording
 from gcs_scripts.telemetry import META_FILE, Recorder, unsafe_key_part
 
 
@@ -180,3 +182,41 @@ def test_meta_json_is_replaced_atomically_leaving_no_temp_files(tmp_path, monkey
     monkeypatch.undo()
     rec.stop()
     assert sorted(os.listdir(tmp_path / "rec")) == [META_FILE]
+
+
+# --- the same recorder writing MCAP (format="mcap", gcs_scripts.recording) ----------------------------------
+
+
+@settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(_key, min_size=1, max_size=25), st.lists(st.binary(max_size=40), min_size=1, max_size=5))
+def test_mcap_any_keys_and_payloads_are_written_or_counted_in_one_file(tmp_path_factory, keys, payloads):
+    """Hostile keys are refused as for JSON Lines; any payload (not JSON, not an object, binary) is kept on a
+    channel of its own; the file reads back with exactly the written samples, and nothing else is created."""
+    base = tmp_path_factory.mktemp("m")
+    rec = _recorder(base / "rec", format="mcap")
+    for i, key in enumerate(keys):
+        rec.offer("s", _sample(key, payloads[i % len(payloads)]))
+        rec.offer("a", (time.time(), key, "put", b"", ""))
+    counts = rec.stop()
+    problems = rec.problems
+    assert sum(counts.values()) + problems["refused"] == 2 * len(keys)
+    assert problems["write_errors"] == 0 and problems["dropped"] == 0
+    assert _files_under(base) == {"rec/meta.json", "rec/recording.mcap"}
+    got = read_mcap(base / "rec" / "recording.mcap")
+    assert got.complete and not got.notes and got.messages == sum(counts.values())
+
+
+def test_mcap_a_restarted_recorder_starts_the_next_file_and_both_are_read(tmp_path):
+    rec = _recorder(tmp_path / "rec", format="mcap")
+    rec.offer("s", _sample("quadsil/1/state", b'{"t_s": 1}'))
+    rec.stop()
+    rec.start()
+    rec.offer("s", _sample("quadsil/1/state", b'{"t_s": 2}'))
+    rec.stop()
+    assert sorted(os.listdir(tmp_path / "rec")) == ["meta.json", "recording-1.mcap", "recording.mcap"]
+    assert list(load_recording(tmp_path / "rec").topic(1, "state").t_s) == [1.0, 2.0]
+
+
+def test_mcap_an_unknown_format_is_refused():
+    with pytest.raises(ValueError, match="format must be one of mcap, jsonl"):
+        Recorder("unused", session=_Session(), format="csv")
