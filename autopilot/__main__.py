@@ -5,6 +5,7 @@ Examples::
     python -m autopilot                                  # instance 0: sysid 1, HIL to 127.0.0.1:4560
     python -m autopilot --instance 1 --params ap1.params --save-params-on-exit
     python -m autopilot --trajectory case2 --auto-arm    # bench: fly the paper's Eq. (56) directly
+    python -m autopilot --home 47.1,8.5,400 --bind 0.0.0.0  # another home; GCS/API links reachable from outside
 """
 
 from __future__ import annotations
@@ -26,6 +27,12 @@ links (all on 127.0.0.1, PX4 SITL style, instance N):
   GCS   binds 18570+N, sends to 14550 (QGC, MAVProxy) and to every peer that talks to it
   API   binds 14580+N, sends to 14540+N (MAVSDK, pymavlink scripts) and to every peer that talks to it
   --gcs-remote/--api-remote take PORT or HOST:PORT, repeatable; 'none' sends only to peers.
+  --bind ADDR binds the GCS and API links on ADDR instead (opt-in, e.g. 0.0.0.0 in a container whose ports are
+  published: a GCS outside then sends first and is answered as a peer); the HIL link stays on 127.0.0.1.
+
+home:
+  --home LAT,LON,ALT (or --origin LAT LON ALT; default $PX4_HOME_LAT/LON/ALT, else PX4 SITL's Zurich home) is the
+  geodetic origin of the local frame; the simulator needs the same (quadsil up --home passes it to both).
 
 parameters:
   --params FILE is loaded at start (plain 'NAME value' lines, '#' comments; QGC .params exports load too; bad
@@ -144,7 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=1.0,
         help="wall seconds without HIL_SENSOR before the simulator counts as lost (default 1)",
     )
-    ap.add_argument(
+    home = ap.add_mutually_exclusive_group()
+    home.add_argument(
         "--origin",
         type=float,
         nargs=3,
@@ -152,6 +160,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("LAT", "LON", "ALT"),
         help="EKF/simulator origin (default PX4 SITL's Zurich home); must match the simulator's",
     )
+    home.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                      help="the same as --origin, comma-separated as the simulator and quadsil up take it")
+    ap.add_argument("--bind", default=ports.LOCALHOST, metavar="ADDR",
+                    help="IPv4 address the GCS and API links bind (default 127.0.0.1)")
     ap.add_argument(
         "--signing-key",
         default=None,
@@ -159,6 +171,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAVLink 2 signing key file (mode 0600; see below)",
     )
     return ap
+
+
+def _origin(args: argparse.Namespace) -> Origin:
+    """--origin, else --home, else PX4_HOME_LAT/LON/ALT, else PX4 SITL's default home (ValueError if invalid)."""
+    if args.origin:
+        lat, lon, alt = ports.parse_home(",".join(repr(v) for v in args.origin))
+    else:
+        text = args.home if args.home is not None else ports.home_from_env()
+        if text is None:
+            return Origin()
+        lat, lon, alt = ports.parse_home(text)
+    return Origin(lat, lon, alt)
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
@@ -175,11 +199,11 @@ def config_from_args(args: argparse.Namespace) -> Config:
         raise ValueError("--sim-timeout must be positive")
     if args.signing_key:
         load_key_file(args.signing_key)  # SigningKeyError (a ValueError) says what is wrong with it
-    host = ports.LOCALHOST
+    host = ports.parse_bind(args.bind)  # ValueError says what is wrong
     return Config(
         instance=n,
         sysid=ports.system_id(n),
-        hil_addr=(host, args.hil_port if args.hil_port is not None else ports.hil_port(n)),
+        hil_addr=(ports.LOCALHOST, args.hil_port if args.hil_port is not None else ports.hil_port(n)),
         control_rate_hz=args.control_rate,
         gcs_bind=(host, args.gcs_port if args.gcs_port is not None else ports.gcs_local_port(n)),
         gcs_remotes=_remotes(args.gcs_remote, ports.gcs_remote_port(n)),
@@ -193,7 +217,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
         trajectory=args.trajectory,
         auto_arm=args.auto_arm,
         sim_timeout_s=args.sim_timeout,
-        origin=Origin(*args.origin) if args.origin else Origin(),
+        origin=_origin(args),
         seed=args.seed,
         signing_key=args.signing_key,
     )

@@ -1,6 +1,13 @@
-"""`quadsil up`: start one vehicle (simulator + autopilot for instance N) and keep it running until Ctrl-C.
+"""`quadsil up`: start vehicles (simulator + autopilot for instance N, or N.. N+count-1) and keep them until Ctrl-C.
 
-    quadsil up [--instance N] [--speed K] [--seed S] [--scenario NAME|FILE] [-- AUTOPILOT ARGS...]
+    quadsil up [--instance N] [--count C] [--speed K] [--seed S] [--scenario NAME|FILE] [--home LAT,LON,ALT]
+               [--bind ADDR] [-- AUTOPILOT ARGS...]
+
+``--count C`` is PX4's ``sim_vehicle.py -n C`` / ``sitl_multiple_run.sh C``: instances N .. N+C-1 on their
+instance offsets (docs/testing.md#launch-options), one Zenoh router for all, seeds S, S+1, ...; when one
+vehicle's process dies, every vehicle is stopped. ``--home`` goes to both processes of every vehicle; ``--speed``
+and ``--home`` default to PX4's PX4_SIM_SPEED_FACTOR and PX4_HOME_LAT/LON/ALT. ``--bind ADDR`` binds the
+autopilots' GCS and API links on ADDR (opt-in; the HIL link stays on 127.0.0.1).
 
 Starts ``python -m simulator`` and, once its HIL port is bound, ``python -m autopilot`` with the same
 ``--instance --seed --hil-port --speed --control-rate`` (arguments after ``--`` go to the autopilot as they
@@ -39,6 +46,7 @@ from quadsil_common import ports
 LOCKSTEP_MARKER = "lockstep established"  # simulator.lockstep.LOCKSTEP_MARKER (not imported: no numpy needed here)
 SIM_READY = re.compile(r"waiting for the autopilot|free-running")  # the simulator's HIL socket is bound
 REPO = Path(__file__).resolve().parents[1]
+MAX_INSTANCE = 200  # the autopilot's --instance range is 0..200
 
 
 _print_lock = threading.RLock()  # re-entrant: the signal handler may print while main holds it
@@ -165,6 +173,8 @@ class VehicleProcesses:
         wait_lockstep: bool = True,
         env: dict | None = None,
         signing_key: str | None = None,
+        home: str | None = None,
+        bind: str | None = None,
     ):
         self.instance = instance
         self.hil_port = ports.hil_port(instance) if hil_port is None else hil_port
@@ -184,6 +194,8 @@ class VehicleProcesses:
             common += ["--seed", str(seed)]
         if signing_key is not None:  # MAVLink 2 signing on every link of both processes (one key)
             common += ["--signing-key", str(signing_key)]
+        if home is not None:  # "LAT,LON,ALT": the world's origin, the same for both (they must agree)
+            common += [f"--home={home}"]  # one token: a southern latitude starts with '-'
         # Only the simulator paces: the autopilot's clock is the simulator's time_usec, it takes no --speed.
         sim = list(sim_cmd or [sys.executable, "-m", "simulator"]) + common + ["--speed", f"{speed:g}"]
         if scenario is not None:
@@ -191,7 +203,8 @@ class VehicleProcesses:
         if physics_rate_hz is not None:
             sim += ["--physics-rate", f"{physics_rate_hz:g}"]
         self.sim_cmdline = sim + list(sim_args)
-        self.autopilot_cmdline = list(autopilot_cmd or [sys.executable, "-m", "autopilot"]) + common + list(
+        bind_args = [] if bind is None else ["--bind", str(bind)]  # the GCS/API links only; HIL stays loopback
+        self.autopilot_cmdline = list(autopilot_cmd or [sys.executable, "-m", "autopilot"]) + common + bind_args + list(
             autopilot_args
         )
         self.sim: _Child | None = None
@@ -327,20 +340,22 @@ def host_router(port: int = ports.ZENOH_ROUTER_PORT, say: Callable[[str], None] 
 # -- quadsil up -------------------------------------------------------------------------------------------
 
 
-def connection_help(instance: int) -> str:
-    """Where ground stations and scripts connect to vehicle ``instance``."""
+def connection_help(instance: int, bind: str | None = None) -> str:
+    """Where ground stations and scripts connect to vehicle ``instance`` (``bind``: its GCS/API links' address)."""
     sysid = ports.system_id(instance)
     api = ports.api_remote_port(instance)
     gcs = ports.gcs_remote_port(instance)
-    return "\n".join(
-        [
-            f"vehicle {instance}: system id {sysid}, HIL on udp 127.0.0.1:{ports.hil_port(instance)}",
-            f"  QGroundControl : listens on udp {gcs} by default (the vehicle sends there): just start it",
-            f"  MAVSDK         : System().connect('udpin://127.0.0.1:{api}')",
-            f"  pymavlink      : mavutil.mavlink_connection('udpin:127.0.0.1:{api}')",
-            f"  MAVProxy       : mavproxy.py --master=udp:127.0.0.1:{gcs}  (instead of QGC: same port)",
-        ]
-    )
+    lines = [
+        f"vehicle {instance}: system id {sysid}, HIL on udp 127.0.0.1:{ports.hil_port(instance)}",
+        f"  QGroundControl : listens on udp {gcs} by default (the vehicle sends there): just start it",
+        f"  MAVSDK         : System().connect('udpin://127.0.0.1:{api}')",
+        f"  pymavlink      : mavutil.mavlink_connection('udpin:127.0.0.1:{api}')",
+        f"  MAVProxy       : mavproxy.py --master=udp:127.0.0.1:{gcs}  (instead of QGC: same port)",
+    ]
+    if bind is not None and bind != ports.LOCALHOST:
+        lines.append(f"  from elsewhere : the GCS link binds udp {bind}:{ports.gcs_local_port(instance)}, the API link "
+                     f"udp {bind}:{ports.api_local_port(instance)}; a GCS that sends there first is answered")
+    return "\n".join(lines)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -350,13 +365,22 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Arguments after `--` are passed to the autopilot unchanged.",
     )
     p.add_argument("--instance", "-i", type=int, default=0, help="vehicle instance N (default 0)")
+    p.add_argument("--count", "-n", type=int, default=1,
+                   help="start C vehicles, instances N .. N+C-1 (like sim_vehicle.py -n; default 1)")
     p.add_argument("--seed", type=int, default=None, help="random seed for both processes")
     p.add_argument("--scenario", default=None,
                    help="scenario: paper, ground, payload_wind, motor_failure or a TOML file")
-    p.add_argument("--speed", type=float, default=1.0, help="0 = as fast as possible, 1 = real time")
+    p.add_argument("--speed", type=float, default=None,
+                   help=f"0 = as fast as possible, 1 = real time (default ${ports.SPEED_ENV}, else 1)")
+    p.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                   help="home (the world's origin) of every vehicle, to both processes "
+                        "(default $PX4_HOME_LAT/LON/ALT, else PX4 SITL's Zurich home)")
+    p.add_argument("--bind", default=None, metavar="ADDR",
+                   help="IPv4 address the autopilots' GCS and API links bind (default 127.0.0.1; e.g. 0.0.0.0 in "
+                        "a container with published ports); the HIL link stays on 127.0.0.1")
     p.add_argument("--control-rate", type=float, default=250.0, help="HIL/control rate, Hz (default 250)")
     p.add_argument("--physics-rate", type=float, default=None, help="physics rate, Hz (default 1000)")
-    p.add_argument("--hil-port", type=int, default=None, help="HIL UDP port (default 4560+N)")
+    p.add_argument("--hil-port", type=int, default=None, help="HIL UDP port (default 4560+N; only with --count 1)")
     p.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
                    help="extra simulator argument (repeatable), e.g. --sim-arg=--batch-set")
     p.add_argument("--zenoh", action=argparse.BooleanOptionalAction, default=True,
@@ -388,6 +412,62 @@ def telemetry_args(args, tell: Callable[[str], None], port: int = ports.ZENOH_RO
     return router, sim_args, ["--zenoh", ep]  # the simulator is a client of tcp/127.0.0.1:7447 by default
 
 
+def check_args(args) -> str | None:
+    """What is wrong with `quadsil up`'s arguments (after the environment's defaults are applied), or None."""
+    if args.instance < 0:
+        return "--instance must be >= 0"
+    if args.count < 1:
+        return "--count must be >= 1"
+    if args.instance + args.count - 1 > MAX_INSTANCE:
+        return f"--instance + --count - 1 must be <= {MAX_INSTANCE} (the autopilot's last instance)"
+    if args.count > 1 and args.hil_port is not None:
+        return "--hil-port names one port: use the default 4560+N with --count > 1"
+    try:
+        if args.speed is None:
+            args.speed = ports.speed_from_env(1.0)
+        elif not (args.speed >= 0 and args.speed != float("inf")):
+            return f"--speed must be a finite number >= 0, got {args.speed!r}"
+        home = args.home if args.home is not None else ports.home_from_env()
+        args.home = None if home is None else ",".join(repr(v) for v in ports.parse_home(home))
+        if args.bind is not None:
+            args.bind = ports.parse_bind(args.bind)
+    except ValueError as e:
+        return str(e)
+    if args.signing_key:
+        from quadsil_common.signing import SigningKeyError, load_key_file
+
+        try:
+            load_key_file(args.signing_key)  # say what is wrong before starting anything
+        except SigningKeyError as e:
+            return str(e)
+    return None
+
+
+def fleet(args, sim_args: list[str], ap_args: list[str]) -> list[VehicleProcesses]:
+    """The (not yet started) vehicles of `quadsil up`: instances N .. N+C-1, seeds S, S+1, ..."""
+    out = []
+    for k in range(args.count):
+        instance = args.instance + k
+        echo = say if args.count == 1 else (lambda line, i=instance: say(f"[{i}]{line}"))
+        out.append(VehicleProcesses(
+            instance,
+            seed=None if args.seed is None else args.seed + k,
+            scenario=args.scenario,
+            speed=args.speed,
+            control_rate_hz=args.control_rate,
+            physics_rate_hz=args.physics_rate,
+            hil_port=args.hil_port,
+            sim_args=sim_args,
+            autopilot_args=ap_args,
+            lockstep_timeout_s=args.lockstep_timeout,
+            signing_key=args.signing_key,
+            home=args.home,
+            bind=args.bind,
+            echo=echo,
+        ))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     extra: list[str] = []
@@ -395,67 +475,65 @@ def main(argv: list[str] | None = None) -> int:
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1:]
     args = build_parser().parse_args(argv)
-    if args.instance < 0:
-        say("quadsil up: --instance must be >= 0", file=sys.stderr)
+    problem = check_args(args)
+    if problem:
+        say(f"quadsil up: {problem}", file=sys.stderr)
         return 2
-    if args.signing_key:
-        from quadsil_common.signing import SigningKeyError, load_key_file
-
-        try:
-            load_key_file(args.signing_key)  # say what is wrong before starting anything
-        except SigningKeyError as e:
-            say(f"quadsil up: {e}", file=sys.stderr)
-            return 2
 
     stopping = {"signal": None}
 
     def on_signal(signum, _frame):
         if stopping["signal"] is None:
             stopping["signal"] = signal.Signals(signum).name
-            raise KeyboardInterrupt  # unwinds to the `with` below, which stops both children by pid
+            raise KeyboardInterrupt  # unwinds to the `finally` below, which stops every child by pid
         say("quadsil up: stopping, please wait")
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     router = None
-    vehicle = None
+    vehicles: list[VehicleProcesses] = []
     rc = 0
     try:
         router, sim_args, ap_args = telemetry_args(args, lambda line: say(f"quadsil up: {line}"))
-        say(connection_help(args.instance))
-        vehicle = VehicleProcesses(
-            args.instance,
-            seed=args.seed,
-            scenario=args.scenario,
-            speed=args.speed,
-            control_rate_hz=args.control_rate,
-            physics_rate_hz=args.physics_rate,
-            hil_port=args.hil_port,
-            sim_args=sim_args,
-            autopilot_args=ap_args + extra,  # extras last: they win over ours
-            lockstep_timeout_s=args.lockstep_timeout,
-            signing_key=args.signing_key,
-        )
-        with vehicle:
-            say(f"quadsil up: vehicle {args.instance} ready (HIL lockstep established); Ctrl-C stops it")
-            while True:
-                dead = vehicle.dead()
+        for k in range(args.count):
+            say(connection_help(args.instance + k, args.bind))
+        vehicles = fleet(args, sim_args, ap_args + extra)  # extras last: they win over ours
+        for v in vehicles:  # every simulator and autopilot started, then each must reach lockstep
+            v.start()
+        for v in vehicles:
+            v.wait_lockstep()
+        which = f"vehicle {args.instance}" if args.count == 1 else \
+            f"{args.count} vehicles (instances {args.instance}..{args.instance + args.count - 1})"
+        say(f"quadsil up: {which} ready (HIL lockstep established); Ctrl-C stops {'it' if args.count == 1 else 'them'}")
+        while rc == 0:
+            for v in vehicles:
+                dead = v.dead()
                 if dead:
-                    say(f"quadsil up: {dead}\nquadsil up: stopping the other process")
+                    say(f"quadsil up: {dead}\nquadsil up: stopping the other process"
+                        + ("" if args.count == 1 else "es of every vehicle"))
                     rc = 1
                     break
+            else:
                 time.sleep(0.2)
     except KeyboardInterrupt:
-        codes = ", ".join(f"{k} {_describe(v)}" for k, v in getattr(vehicle, "exit_codes", {}).items())
-        say(f"quadsil up: {stopping['signal'] or 'SIGINT'}: vehicle stopped ({codes})")
+        _stop_all(vehicles)
+        codes = "; ".join(", ".join(f"{k} {_describe(c)}" for k, c in v.exit_codes.items()) for v in vehicles)
+        what = "vehicle stopped" if args.count == 1 else f"{len(vehicles)} vehicles stopped"
+        say(f"quadsil up: {stopping['signal'] or 'SIGINT'}: {what} ({codes})")
     except VehicleError as e:
         say(f"quadsil up: {e}", file=sys.stderr)
         rc = 1
     finally:
+        _stop_all(vehicles)  # idempotent: by pid, SIGTERM then SIGKILL
         if router is not None:
             router.close()
         for s, h in old.items():
             signal.signal(s, h)
     return rc
+
+
+def _stop_all(vehicles: list[VehicleProcesses]) -> None:
+    for v in reversed(vehicles):
+        v.stop()
 
 
 if __name__ == "__main__":

@@ -9,8 +9,9 @@ Registered through the ``pytest11`` entry point ``quadsil.pytest_plugin``, so ``
 
 Options (command line, else the environment, else the default): ``--quadsil-speed`` (``PX4_SIM_SPEED_FACTOR``,
 default 0 = as fast as the lockstep allows), ``--quadsil-seed`` (default 0), ``--quadsil-scenario`` (default
-``ground``), ``--quadsil-controller`` (default: the autopilot's). Per test: ``@pytest.mark.quadsil(seed=3, ...)``
-or ``@pytest.mark.parametrize("quadsil_vehicle", [{"seed": 1}, {"seed": 2}], indirect=True)``.
+``ground``), ``--quadsil-controller`` (default: the autopilot's), ``--quadsil-home`` (``PX4_HOME_LAT/LON/ALT``).
+Per test: ``@pytest.mark.quadsil(seed=3, ...)`` or
+``@pytest.mark.parametrize("quadsil_vehicle", [{"seed": 1}, {"seed": 2}], indirect=True)``.
 
 Under pytest-xdist each worker ``gwK`` takes instances ``K*10 .. K*10+9`` (sysid 1+N); every port is a free
 loopback port, and a start that loses a port race is retried. A failing test's report carries the last lines of
@@ -26,12 +27,11 @@ from dataclasses import dataclass, field, fields, replace
 
 import pytest
 
-from quadsil.launcher import VehicleError, VehicleProcesses, free_udp_port
+from quadsil.launcher import MAX_INSTANCE, VehicleError, VehicleProcesses, free_udp_port
 from quadsil_common import ports
 
-SPEED_ENV = "PX4_SIM_SPEED_FACTOR"  # PX4 SITL's name for the simulation speed factor (docs/testing.md)
+SPEED_ENV = ports.SPEED_ENV  # PX4 SITL's name for the simulation speed factor (docs/testing.md)
 INSTANCES_PER_WORKER = 10
-MAX_INSTANCE = 200  # the autopilot accepts --instance 0..200
 START_ATTEMPTS = 3  # a free port probed here can be taken by another process before the child binds it
 LOG_LINES = 200  # per process, in a failing test's report
 
@@ -46,6 +46,7 @@ class VehicleOptions:
     seed: int = 0
     scenario: str = "ground"
     controller: str | None = None
+    home: str | None = None  # "LAT,LON,ALT" to both processes (default PX4_HOME_LAT/LON/ALT, else Zurich)
     sim_args: tuple[str, ...] = ()
     autopilot_args: tuple[str, ...] = ()
     start_timeout_s: float = 60.0
@@ -62,6 +63,11 @@ class VehicleOptions:
         opts = replace(self, **out)
         if not (opts.speed >= 0 and opts.speed != float("inf")):
             raise pytest.UsageError(f"quadsil: speed must be a finite number >= 0, got {opts.speed!r}")
+        if opts.home is not None:
+            try:
+                ports.parse_home(opts.home)
+            except ValueError as e:
+                raise pytest.UsageError(f"quadsil: {e}") from None
         return opts
 
 
@@ -117,7 +123,7 @@ def _build(opts: VehicleOptions, instance: int) -> SilVehicle:
     sim = ["--telemetry-rate", "0", "--hold-start", *opts.sim_args]
     procs = VehicleProcesses(
         instance, seed=opts.seed, scenario=opts.scenario, speed=opts.speed, hil_port=free_udp_port(),
-        sim_args=sim, autopilot_args=ap + list(opts.autopilot_args), echo=None,
+        sim_args=sim, autopilot_args=ap + list(opts.autopilot_args), echo=None, home=opts.home,
         start_timeout_s=opts.start_timeout_s, lockstep_timeout_s=opts.start_timeout_s,
     )
     return SilVehicle(instance, opts, f"udpin:{ports.LOCALHOST}:{gcs_remote}",
@@ -153,24 +159,26 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     g.addoption("--quadsil-seed", type=int, default=None, help="simulator seed (default 0)")
     g.addoption("--quadsil-scenario", default=None, help="scenario name or TOML file (default ground)")
     g.addoption("--quadsil-controller", default=None, help="the autopilot's initial CTRL_TYPE (default its own)")
+    g.addoption("--quadsil-home", default=None, metavar="LAT,LON,ALT",
+                help="home of every vehicle (default $PX4_HOME_LAT/LON/ALT, else PX4 SITL's Zurich home)")
 
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
         "markers", "quadsil(**options): options of this test's quadsil vehicles (speed, seed, scenario, "
-                   "controller, sim_args, autopilot_args, start_timeout_s)")
+                   "controller, home, sim_args, autopilot_args, start_timeout_s)")
 
 
 def session_options(config: pytest.Config) -> VehicleOptions:
     """The options of the command line, else the environment, else the defaults."""
     o = VehicleOptions()
-    speed = config.getoption("quadsil_speed")
-    if speed is None and os.environ.get(SPEED_ENV):
-        try:
-            speed = float(os.environ[SPEED_ENV])
-        except ValueError:
-            raise pytest.UsageError(f"quadsil: ${SPEED_ENV} must be a number, got {os.environ[SPEED_ENV]!r}") from None
-    given = {"speed": speed, "seed": config.getoption("quadsil_seed"),
+    speed, home = config.getoption("quadsil_speed"), config.getoption("quadsil_home")
+    try:
+        speed = ports.speed_from_env(o.speed) if speed is None else speed
+        home = ports.home_from_env() if home is None else home
+    except ValueError as e:
+        raise pytest.UsageError(f"quadsil: {e}") from None
+    given = {"speed": speed, "seed": config.getoption("quadsil_seed"), "home": home,
              "scenario": config.getoption("quadsil_scenario"), "controller": config.getoption("quadsil_controller")}
     return o.merged({k: v for k, v in given.items() if v is not None})
 

@@ -5,6 +5,10 @@ scenario (built-in name or TOML file) and publishes ground truth and motor state
 ``quadsil_common.telemetry`` is available. Exit codes: 0 = duration reached or stopped by SIGINT/SIGTERM,
 1 = cannot start (bad scenario, port taken), 2 = bad arguments, 3 = autopilot lost.
 
+``--home LAT,LON,ALT`` is the geodetic origin of the world (default PX4_HOME_LAT/LON/ALT, else PX4 SITL's Zurich
+home; the autopilot needs the same), ``--speed`` defaults to PX4_SIM_SPEED_FACTOR (else 1), and ``--bind ADDR``
+binds the HIL socket elsewhere than 127.0.0.1 (opt-in: an autopilot in another container).
+
 ``--hold-start`` holds t = 0 (re-sending the first HIL set) until the autopilot's first answer instead of
 free-running with motors off, so that a bench or equivalence flight starts in lockstep at exactly t = 0;
 ``--batch-set`` sends each set as one datagram (fewer syscalls and wake-ups: the fast set-up at
@@ -43,11 +47,37 @@ def _non_negative(text: str) -> float:
     return v
 
 
+def _home(text: str) -> tuple[float, float, float]:
+    try:
+        return ports.parse_home(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _bind(text: str) -> str:
+    try:
+        return ports.parse_bind(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _env_defaults(args, parser) -> None:
+    """--speed and --home from PX4 SITL's environment names when not given (docs/testing.md#launch-options)."""
+    try:
+        if args.speed is None:
+            args.speed = ports.speed_from_env(1.0)
+        if args.home is None:
+            env_home = ports.home_from_env()
+            args.home = None if env_home is None else ports.parse_home(env_home)
+    except ValueError as e:
+        parser.error(str(e))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="quadsil-sim",
         description="quadsil simulator: the paper's quadrotor and DC motors, HIL link to the autopilot.",
-        epilog="Binds 127.0.0.1 only and never sends HEARTBEAT. Stop it with Ctrl-C or SIGTERM.",
+        epilog="Binds 127.0.0.1 unless --bind says otherwise; never sends HEARTBEAT. Stop it with Ctrl-C or SIGTERM.",
     )
     p.add_argument("--instance", "-i", type=int, default=0, help="instance N (sysid 1+N, port 4560+N)")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
@@ -56,10 +86,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-rate", type=_positive_rate, default=1000.0, help="physics step rate, Hz")
     p.add_argument("--control-rate", type=_positive_rate, default=250.0,
                    help="HIL exchange rate, Hz (must divide the physics rate)")
-    p.add_argument("--speed", type=_non_negative, default=1.0,
+    p.add_argument("--speed", type=_non_negative, default=None,
                    help="0 = as fast as possible, 1 = real time, k = k× real time "
-                        "(before lockstep, speed 0 free-runs at real time)")
+                        f"(before lockstep, speed 0 free-runs at real time; default ${ports.SPEED_ENV}, else 1)")
     p.add_argument("--hil-port", type=int, default=None, help="UDP port to bind (default 4560+N)")
+    p.add_argument("--bind", type=_bind, default=ports.LOCALHOST, metavar="ADDR",
+                   help="IPv4 address the HIL socket binds (default 127.0.0.1; another only when asked)")
+    p.add_argument("--home", type=_home, default=None, metavar="LAT,LON,ALT",
+                   help="geodetic origin of the world, degrees and m AMSL (default $PX4_HOME_LAT/LON/ALT, "
+                        "else 47.397742,8.545594,488); the autopilot needs the same")
     p.add_argument("--duration", type=_positive_rate, default=None, help="simulated seconds, then exit")
     p.add_argument("--timeout", type=_positive_rate, default=5.0,
                    help="wall seconds without an autopilot answer before it counts as lost "
@@ -128,14 +163,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.instance < 0:
         parser.error("--instance must be >= 0")
+    _env_defaults(args, parser)
     physics_dt_s, period_s = _check_rates(args, parser)
     hil_port = ports.hil_port(args.instance) if args.hil_port is None else args.hil_port
     sysid = ports.system_id(args.instance)
 
     # Heavy imports after argument parsing, so that --help is instant.
+    from quadsil_common.geo import Origin
     from simulator.hil import HilConfig, HilSimulator, open_hil_socket
     from simulator.scenario import Plant, load_scenario
     from simulator.sensors import SensorModel, sensor_rng
+
+    origin = Origin(*args.home) if args.home is not None else Origin()
 
     try:
         scenario = load_scenario(args.scenario)
@@ -157,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
             batch_set=args.batch_set,
             hold_start=args.hold_start,
             record=args.record is not None,
+            origin=origin,
         )
         plant = Plant(scenario)
     except ValueError as e:
@@ -177,12 +217,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"quadsil-sim: {e}", file=sys.stderr, flush=True)
             return 1
     try:
-        sock = open_hil_socket(hil_port)
+        sock = open_hil_socket(hil_port, args.bind)
     except OSError as e:
         print(f"quadsil-sim: {e.strerror} (another simulator for instance {args.instance}?)", file=sys.stderr)
         return 1
     publish, close_telemetry = _telemetry(args, sysid)
-    sim = HilSimulator(plant, SensorModel(sensor_rng(scenario.seed)), sock, config, publish=publish,
+    sim = HilSimulator(plant, SensorModel(sensor_rng(scenario.seed), origin=origin), sock, config, publish=publish,
                        signing=signing)
 
     def on_signal(signum, _frame):
@@ -193,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
     speed = "as fast as possible" if args.speed == 0 else f"{args.speed:g}x real time"
     print(
         f"quadsil-sim: instance {args.instance} (system {sysid}), scenario {scenario.name!r}, "
-        f"seed {scenario.seed}, physics {args.physics_rate:g} Hz, control {args.control_rate:g} Hz, {speed}",
+        f"seed {scenario.seed}, physics {args.physics_rate:g} Hz, control {args.control_rate:g} Hz, {speed}, "
+        f"home {origin.lat_deg:.7f},{origin.lon_deg:.7f},{origin.alt_amsl_m:g}",
         flush=True,
     )
     status = None

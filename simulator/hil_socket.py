@@ -103,14 +103,15 @@ def motor_cmd_from(msg) -> np.ndarray:
     return np.array([min(v, 1.0) if v > 0.0 else 0.0 for v in (c[0], c[1], c[2], c[3])])  # NaN > 0 is False
 
 
-def open_hil_socket(port: int) -> socket.socket:
-    """The simulator's HIL socket, bound on 127.0.0.1:``port`` (OSError with the port if taken)."""
+def open_hil_socket(port: int, host: str = LOCALHOST) -> socket.socket:
+    """The simulator's HIL socket, bound on ``host`` (127.0.0.1 unless the user asks) :``port`` (OSError with the
+    address if taken)."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        sock.bind((LOCALHOST, port))
+        sock.bind((host, port))
     except OSError as e:
         sock.close()
-        raise OSError(e.errno, f"cannot bind udp {LOCALHOST}:{port}: {e.strerror}") from None
+        raise OSError(e.errno, f"cannot bind udp {host}:{port}: {e.strerror}") from None
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
     _report_port_errors(sock)
     return sock

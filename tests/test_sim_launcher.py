@@ -4,6 +4,7 @@ other one stopped, SIGTERM forwarded."""
 
 import functools
 import os
+import re
 import signal
 import sys
 import textwrap
@@ -43,7 +44,7 @@ FAKE_AUTOPILOT = textwrap.dedent(
     while not stop:
         now = time.monotonic()
         if args.die_after is not None and now - t0 > args.die_after:
-            print("fake autopilot: dying", flush=True)
+            print(f"fake autopilot: dying at {time.monotonic():.3f}", flush=True)  # CLOCK_MONOTONIC: system-wide
             sys.exit(args.exit_code)
         if now - last_hb > 1.0:
             s.sendto(codec.heartbeat_encode(2, 12, 0, 0, 3).pack(codec), sim)
@@ -141,9 +142,15 @@ def test_up_reports_a_dead_child_within_a_second_and_stops_the_other(monkeypatch
     _patched_up(monkeypatch, fake_autopilot, made)
     argv = ["--instance", "1", "--hil-port", str(free_udp_port()), "--speed", "0", "--no-zenoh",
             "--", "--die-after", "2.0"]
-    t0 = time.monotonic()
+    said = []
+    real_say = launcher.say
+
+    def timed_say(line, file=None):
+        said.append((time.monotonic(), line))
+        real_say(line, file)
+
+    monkeypatch.setattr(launcher, "say", timed_say)
     rc = launcher.main(argv)
-    elapsed = time.monotonic() - t0
     out = capsys.readouterr().out
     assert rc == 1
     assert "vehicle 1: system id 2" in out and "mavproxy.py --master=udp:127.0.0.1:14550" in out
@@ -151,9 +158,17 @@ def test_up_reports_a_dead_child_within_a_second_and_stops_the_other(monkeypatch
     assert "ready (HIL lockstep established)" in out
     assert "the autopilot (pid" in out and "exit code 7" in out and "stopping the other process" in out
     ap_died = made[0].autopilot
-    assert elapsed < 2.0 + 8.0  # start-up + 2 s of flight + < 1 s to notice + stop
+    died = float(re.search(r"fake autopilot: dying at (\d+\.\d+)", "\n".join(ap_died.lines)).group(1))
+    reported = next(t for t, line in said if "the autopilot (pid" in line)
+    # reported within a second of the death (0.2 s polls + reading the dead child's last output); wall start-up
+    # time is not bounded here: it is the machine's load, not the launcher's
+    print(f"death to report: {reported - died:.2f} s")
+    assert 0 < reported - died < 1.0
     assert not _alive(made[0].sim.pid) and not _alive(ap_died.pid)
-    assert made[0].exit_codes["sim"] == 0  # stopped cleanly by SIGTERM, not killed
+    # stopped by our SIGTERM (0), never SIGKILLed; or it had seen the autopilot's port close first and was exiting
+    # on its own (3), the SIGTERM possibly landing during its interpreter's shutdown (-15, default handlers again)
+    code, sim_out = made[0].exit_codes["sim"], "\n".join(made[0].sim.lines)
+    assert code == 0 or (code in (3, -signal.SIGTERM) and "autopilot lost" in sim_out), (code, sim_out)
 
 
 def test_up_forwards_sigterm_to_both(monkeypatch, fake_autopilot, capsys):

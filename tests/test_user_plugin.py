@@ -1,7 +1,7 @@
 """The pytest plugin as a user gets it: docs/testing.md's example under pytest in a new venv into which quadsil is
 pip-installed (non-editable, the entry point from the install's metadata); and the plugin's option rules in-process.
 
-What the venv test proves and what it does not: docs/testing.md#how-the-suite-tests-this.
+What the venv test proves and what it does not: docs/testing.md#how-the-suite-tests-the-plugin.
 """
 
 import os
@@ -175,12 +175,18 @@ class _Config:
         return self.opts.get(name)
 
 
-def test_speed_comes_from_the_option_else_px4_sim_speed_factor(monkeypatch):
+def test_speed_and_home_come_from_the_options_else_px4_environment_names(monkeypatch):
     monkeypatch.setenv("PX4_SIM_SPEED_FACTOR", "2.5")
     assert plug.session_options(_Config()).speed == 2.5
     assert plug.session_options(_Config(quadsil_speed=1.0)).speed == 1.0
     monkeypatch.setenv("PX4_SIM_SPEED_FACTOR", "fast")
-    with pytest.raises(pytest.UsageError, match=r"PX4_SIM_SPEED_FACTOR must be a number, got 'fast'"):
+    with pytest.raises(pytest.UsageError, match=r"PX4_SIM_SPEED_FACTOR must be a number >= 0, got 'fast'"):
         plug.session_options(_Config())
     monkeypatch.delenv("PX4_SIM_SPEED_FACTOR")
     assert plug.session_options(_Config()) == plug.VehicleOptions()
+    for name, value in zip(("PX4_HOME_LAT", "PX4_HOME_LON", "PX4_HOME_ALT"), ("1", "2", "3"), strict=True):
+        monkeypatch.setenv(name, value)
+    assert plug.session_options(_Config()).home == "1,2,3"
+    assert plug.session_options(_Config(quadsil_home="4,5,6")).home == "4,5,6"
+    with pytest.raises(pytest.UsageError, match=r"home latitude must be in \[-90, 90\] degrees, got 95.0"):
+        plug.session_options(_Config(quadsil_home="95,5,6"))
