@@ -208,6 +208,8 @@ class Commander:
     manual_fresh: bool = False  # MANUAL_CONTROL arrived within COM_RC_LOSS_T (the flight decides)
     position_valid: bool = True  # a horizontal position estimate exists (False: GPS lost, see set_position_valid)
     posctl_fallback: bool = False  # Position mode fell back to Altitude on a position loss: back when it returns
+    takeover_from_offboard: bool = False  # set_mode left OFFBOARD (see set_mode); the flight takes and clears it
+    delayed: tuple | None = None  # (mode, why, due_s, entry_seq): a failsafe action waiting out COM_FAIL_ACT_T
     battery: BatteryModel = field(default_factory=BatteryModel)
     land: LandDetector = field(default_factory=LandDetector)
     armed_at_s: float = math.nan
@@ -375,6 +377,9 @@ class Commander:
         set up the new mode's state, no ModeEntered is queued; ``again``: the current mode is entered anew (a
         failsafe Hold stops a reposition leg flown in Hold)."""
         if mode is not self.mode or again:
+            # a takeover from OFFBOARD (a failsafe, a controller fault): the new mode starts where the vehicle is,
+            # not at the offboard reference, which may be a target far away (the flight takes the flag)
+            self.takeover_from_offboard |= activate and self.mode is Mode.OFFBOARD and mode is not Mode.OFFBOARD
             self._enter(mode, queue=activate)
             if why:
                 self.say(SEV_INFO, why)
@@ -424,13 +429,38 @@ class Commander:
         if act == P.DLL_ACT_HOLD:
             self.set_mode(Mode.HOLD, f"{what}: holding")
         elif act == P.DLL_ACT_RETURN and self.home is not None:
-            self.set_mode(Mode.RTL, f"{what}: returning")
+            self.failsafe_switch(now_s, Mode.RTL, f"{what}: returning")
         elif act in (P.DLL_ACT_RETURN, P.DLL_ACT_LAND):
-            self.set_mode(Mode.LAND, f"{what}: landing")
+            self.failsafe_switch(now_s, Mode.LAND, f"{what}: landing")
         elif act == P.DLL_ACT_TERMINATE:
             self.terminate(now_s)
         elif act == P.DLL_ACT_DISARM:
             self.disarm(now_s, force=True, why=what)
+
+    def failsafe_switch(self, now_s: float, mode: Mode, why: str) -> None:
+        """A failsafe's Return or Land: at once, or after ``COM_FAIL_ACT_T`` s of Hold (PX4 ``framework.cpp``: the
+        user has that long to notice and switch modes; a mode switch meanwhile cancels the action). Holds,
+        terminations and disarms are not delayed, nor the geofence's and the position loss's actions."""
+        delay = self.prm["COM_FAIL_ACT_T"]
+        if delay <= 0.0 or self.mode is mode or not self.in_air:
+            self.set_mode(mode, why)
+            return
+        if self.delayed is not None and self.delayed[0] is mode:
+            return  # the same action already waits
+        text = f"{why.split(':')[0]}: holding {delay:g} s"
+        if self.mode is Mode.HOLD:
+            self.say(SEV_INFO, text)
+        else:
+            self.set_mode(Mode.HOLD, text)
+        self.delayed = (mode, why, now_s + delay, self.entry_seq)
+
+    def _delayed_action(self, now_s: float) -> None:
+        mode, why, due_s, seq = self.delayed
+        if seq != self.entry_seq or not self.in_air:
+            self.delayed = None  # the user (or another failsafe) switched modes, or it landed: cancelled
+        elif now_s >= due_s:
+            self.delayed = None
+            self.set_mode(mode, why)
 
     def set_sim_link(self, alive: bool) -> None:
         """The runtime's simulator watchdog (wall clock): lost ⇒ failsafe + announcement; back ⇒ cleared."""
@@ -509,6 +539,8 @@ class Commander:
                     self.disarm(now_s, why="no takeoff")
         if self.armed:
             _check_battery(self, now_s)
+        if self.delayed is not None:
+            self._delayed_action(now_s)
 
     def arm_on_first_state(self, now_s: float, snap: Snapshot) -> Decision:
         """``--auto-arm``: forced arming on the first valid state, before that step's update (as the offline
@@ -534,14 +566,14 @@ def _check_battery(c: Commander, now_s: float) -> None:
         c.failsafes.add(Failsafe.BATTERY_CRITICAL)
         c.say(SEV_CRITICAL, f"Critical battery: {100 * rem:.0f}% remaining")
         if c.in_air and act == P.LOW_BAT_LAND:
-            c.set_mode(Mode.LAND, "Battery critical: landing")
+            c.failsafe_switch(now_s, Mode.LAND, "Battery critical: landing")
         elif c.in_air and act in (P.LOW_BAT_RETURN, P.LOW_BAT_RETURN_TERMINATE):
             c._failsafe_action(P.DLL_ACT_RETURN, now_s, "Battery critical")
     if rem <= c.prm["BAT_EMERGEN_THR"] and Failsafe.BATTERY_EMERGENCY not in c.failsafes:
         c.failsafes.add(Failsafe.BATTERY_EMERGENCY)
         c.say(SEV_EMERGENCY, f"Battery emergency: {100 * rem:.0f}% remaining")
         if c.in_air and act in (P.LOW_BAT_LAND, P.LOW_BAT_RETURN) and c.mode is not Mode.LAND:
-            c.set_mode(Mode.LAND, "Battery emergency: landing")
+            c.failsafe_switch(now_s, Mode.LAND, "Battery emergency: landing")
         elif c.in_air and act == P.LOW_BAT_RETURN_TERMINATE:
             c.terminate(now_s)
 

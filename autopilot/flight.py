@@ -19,7 +19,8 @@ ground.
 
 Geofence (:mod:`autopilot.fence_guard`, docs/failsafes.md#geofence): checked at the end of every step while enabled
 (``GF_ACTION`` ≠ 0 and a fence stored or ``GF_MAX_*`` set); a breach's mode change starts from where the vehicle
-is, not from the reference (an offboard target beyond the fence must not become the hold point). Missions that
+is, not from the reference (an offboard target beyond the fence must not become the hold point); so does every
+other failsafe's takeover from OFFBOARD (``Commander.takeover_from_offboard``). Missions that
 leave the fence are refused at MISSION entry and at arming in MISSION; reposition targets outside it are refused.
 """
 
@@ -319,6 +320,8 @@ class Flight:
             Offboard.on_lost(c, now_s, int(prm["COM_OBL_RC_ACT"]))
         elif mode in MANUAL_MODES and not c.manual_fresh:
             ManualControl.on_lost(c, now_s, int(prm["NAV_RCL_ACT"]))
+        if c.takeover_from_offboard:
+            self._rebase, c.takeover_from_offboard = True, False
         if c.entries and c.take_mode_entries()[-1].seq == c.entry_seq:  # not superseded by a self-set-up switch
             self._entry_pending = True
         mode = c.mode

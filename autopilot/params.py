@@ -134,6 +134,8 @@ VEHICLE_PARAMS: tuple[ParamDecl, ...] = (
     _f("COM_DL_LOSS_T", 10.0, 1.0, 300.0, "s", "GCS link loss: time without a GCS heartbeat (wall clock)"),
     _i("CBRK_FLIGHTTERM", 121212, 0, 121212, "",
        "flight termination breaker: 121212 (default) refuses DO_FLIGHTTERMINATION, 0 allows it"),
+    _f("COM_FAIL_ACT_T", 0.0, 0.0, 25.0, "s",
+       "hold this long before a failsafe's return or land (PX4's default is 5 s; quadsil's 0 acts at once)"),
     _f("COM_OF_LOSS_T", 1.0, 0.1, 60.0, "s", "offboard loss: time without a setpoint (wall clock)"),
     _i("COM_OBL_RC_ACT", 0, 0, 7, "",
        "offboard loss action: 0 position, 1-2 altitude (hold without manual input), 3 return, 4 land, 5 hold, "

@@ -321,3 +321,30 @@ def test_a_second_gcs_cannot_hide_the_loss_of_the_first():
     c.on_gcs_heartbeat(100.0 + loss + 1.0, sysid=42)
     assert c.datalink.primary == 42, "after the loss the next GCS heard is followed"
     assert Failsafe.GCS_LOST not in c.failsafes and c.mode is Mode.HOLD, "link regained; the action stands"
+
+
+def test_failsafe_action_waits_com_fail_act_t_in_hold_and_a_mode_switch_cancels_it():
+    """COM_FAIL_ACT_T (PX4 framework.cpp): a failsafe's Return or Land is preceded by that long in Hold
+    (simulated time); a mode switch by the user meanwhile cancels it; 0 (quadsil's default) acts at once."""
+    store = P.ParamStore(P.default_table())
+    store.set("NAV_DLL_ACT", P.DLL_ACT_RETURN, P.INT32)
+    store.set("COM_FAIL_ACT_T", 5.0)
+    c = _flying(store.values)
+    c.mission_available = True
+    c.request_mode(Mode.MISSION)
+    c.on_gcs_heartbeat(100.0)
+    c.check_datalink(100.0 + store["COM_DL_LOSS_T"] + 0.1, 2.0)
+    assert c.mode is Mode.HOLD and "GCS link lost: holding 5 s" in [t for _, t in c.drain_outbox()]
+    hover = Snapshot((0.0, 0.0, -3.0), (0.0, 0.0, 0.0), 0.0, True)
+    c.update(6.996, 0.004, hover, [0.5] * 4)
+    assert c.mode is Mode.HOLD, "4.996 s after the trigger: still holding"
+    c.update(7.0, 0.004, hover, [0.5] * 4)
+    assert c.mode is Mode.RTL and "GCS link lost: returning" in [t for _, t in c.drain_outbox()]
+    # the same again, but the user takes over within the delay
+    c2 = _flying(store.values)
+    c2.on_gcs_heartbeat(100.0)
+    c2.check_datalink(100.0 + store["COM_DL_LOSS_T"] + 0.1, 2.0)
+    assert c2.mode is Mode.HOLD and c2.delayed is not None
+    assert c2.request_mode(Mode.LAND, 3.0).ok
+    c2.update(8.0, 0.004, hover, [0.5] * 4)
+    assert c2.mode is Mode.LAND and c2.delayed is None, "the user's switch cancelled the Return"

@@ -593,3 +593,26 @@ def test_position_loss_leaves_altitude_mode_and_offboard_attitude_flying_and_gat
     s.f.position_update(s.t, True)
     s.f.position_update(s.t, False)
     assert s.c.mode is Mode.ALTCTL
+
+
+def test_a_failsafe_takeover_from_offboard_holds_where_the_vehicle_is_not_at_the_target():
+    """Offboard to a target 20 m north, then the stream stops (COM_OBL_RC_ACT 5: Hold): Hold starts where the
+    vehicle is when it takes over (PX4's Loiter at the current position), not at the offboard reference, which is
+    the target itself. Measured (seed 0): the hold point 0.34 m from where the vehicle was at the takeover, the
+    vehicle, braking from 7.1 m/s and swinging back, within 4.1 m of it over the next 4 s."""
+    from autopilot.setpoints.offboard import OffboardTarget
+
+    s = PlantSim(wind_n=(0.0, 0.0, 0.0), COM_OBL_RC_ACT=5)
+    _hover(s)
+    for _ in range(int(1.5 / DT)):
+        s.f.offboard_setpoint(OffboardTarget(p_ned_m=np.array([20.0, 0.0, -2.5]), yaw_rad=0.0, wall_s=s.t))
+        if s.c.mode is not Mode.OFFBOARD:
+            assert s.f.set_mode(Mode.OFFBOARD, s.t).ok
+        s.fly(DT)
+    s.fly(s.store["COM_OF_LOSS_T"] + 0.05)  # the stream stopped: lost
+    assert s.c.mode is Mode.HOLD
+    at = s.plant.x[0]
+    p = s.fly(4.0)
+    hold = s.f.ref.p_ned_m.copy()
+    assert abs(hold[0] - at) < 0.5 and abs(hold[1]) < 0.1, f"holds where it was ({at:.2f} m north), not at 20 m: {hold}"
+    assert np.abs(p[:, 0] - at).max() < 6.2, "stays near the hold point"

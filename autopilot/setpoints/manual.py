@@ -177,9 +177,9 @@ class ManualControl:
     def on_lost(c: Commander, now_s: float, act: int) -> None:
         """The sticks went silent in Position mode: ``NAV_RCL_ACT`` (PX4's codes, as NAV_DLL_ACT's)."""
         if act == 2 and c.home is not None:
-            c.set_mode(Mode.RTL, "Manual control lost: returning")
+            c.failsafe_switch(now_s, Mode.RTL, "Manual control lost: returning")
         elif act in (2, 3):
-            c.set_mode(Mode.LAND, "Manual control lost: landing")
+            c.failsafe_switch(now_s, Mode.LAND, "Manual control lost: landing")
         elif act == 5:
             c.terminate(now_s)
         elif act == 6:

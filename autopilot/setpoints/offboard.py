@@ -261,9 +261,9 @@ class Offboard:
     def on_lost(c: Commander, now_s: float, act: int) -> None:
         """The stream went stale in OFFBOARD: ``COM_OBL_RC_ACT``."""
         if act == 3 and c.home is not None:
-            c.set_mode(Mode.RTL, "Offboard lost: returning")
+            c.failsafe_switch(now_s, Mode.RTL, "Offboard lost: returning")
         elif act == 4:
-            c.set_mode(Mode.LAND, "Offboard lost: landing")
+            c.failsafe_switch(now_s, Mode.LAND, "Offboard lost: landing")
         elif act == 6:
             c.terminate(now_s)
         elif act == 7:
