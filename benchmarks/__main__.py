@@ -3,7 +3,7 @@
 import importlib
 import sys
 
-SUITES = ["benchmarks.offline", "benchmarks.sil", "benchmarks.telemetry", "benchmarks.campaign"]
+SUITES = ["benchmarks.offline", "benchmarks.sil", "benchmarks.user_path", "benchmarks.telemetry", "benchmarks.campaign"]
 # Run only when named (`python -m benchmarks fuzz`): the fuzz soak takes tens of minutes, `make bench` stays short
 OPT_IN = ["benchmarks.fuzz"]
 
