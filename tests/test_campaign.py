@@ -6,15 +6,15 @@ the worker) and always stops them by pid. Flights are 2 s long: the test is abou
 
 from __future__ import annotations
 
+import json
 import shutil
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
-from conftest import stop_process
+from conftest import stop_process, wait_until
 
 from autopilot.control import gains as G
 from quadsil_lab import campaign as C
@@ -129,59 +129,74 @@ def _worker(address: str, name: str) -> subprocess.Popen:
                              "--no-dashboard", "--name", name], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def _wait_workers(address: str, n: int, timeout_s: float = 90.0) -> None:
+def _wait_workers(address: str, n: int, scheduler: subprocess.Popen, timeout_s: float = 180.0) -> None:
+    """Until the scheduler answers and has ``n`` workers (wall-clock start-up only: imports take long on a loaded
+    machine); fails at once if the scheduler process has exited."""
     from dask.distributed import Client
 
-    with Client(address, timeout="20s") as c:
+    assert wait_until(lambda: scheduler.poll() is not None or _listening(address), timeout_s, 0.2)
+    assert scheduler.poll() is None, "dask scheduler exited"
+    with Client(address, timeout=f"{timeout_s}s") as c:
         c.wait_for_workers(n, timeout=timeout_s)
 
 
+def _listening(address: str) -> bool:
+    host, port = address.removeprefix("tcp://").rsplit(":", 1)
+    with socket.socket() as s:
+        return s.connect_ex((host, int(port))) == 0
+
+
+@pytest.fixture(scope="module")
+def one_worker_table(tmp_path_factory):
+    """The tiny campaign on the default cluster (a LocalCluster), with one worker: (its result, the table)."""
+    path = tmp_path_factory.mktemp("campaign") / "one.csv"
+    res = C.run_campaign(C.jobs_of(TINY), path, None, workers=1, progress=False, log=lambda _: None)
+    return res, path
+
+
 @pytest.mark.slow
-def test_campaign_on_scheduler_and_worker_processes(tmp_path):
-    """1 worker and 2 workers give byte-identical tables; a rerun skips every finished job; a killed campaign
-    (a torn line, two rows lost) reruns exactly the lost jobs and ends with the same table."""
+def test_campaign_on_a_local_cluster(one_worker_table):
+    """The default cluster: every job ran, and a row is what the same job gives in this process."""
+    res, path = one_worker_table
+    assert (res["ran"], res["skipped"], res["failed"]) == (4, 0, {})
+    assert res["sim_s"] == 4 * TINY["duration_s"] and res["throughput_x"] > 0
+    job = C.jobs_of(TINY)[0]
+    assert C.Table(path).rows[job.id] == C.run_job(job)
+
+
+@pytest.mark.slow
+def test_campaign_on_scheduler_and_worker_processes(tmp_path, one_worker_table):
+    """2 worker processes give the 1-worker LocalCluster's table byte for byte; a rerun skips every finished job; a
+    killed campaign (a torn line, two rows lost) reruns exactly the lost jobs and ends with the same table."""
+    _, one = one_worker_table
     port = _free_tcp_port()
     address = f"tcp://127.0.0.1:{port}"
     procs = [subprocess.Popen([DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
                                "--dashboard-address", "127.0.0.1:0"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
-        procs.append(_worker(address, "w1"))
+        procs += [_worker(address, "w1"), _worker(address, "w2")]
         jobs = C.jobs_of(TINY)
-        _wait_workers(address, 1)
-        one = C.run_campaign(jobs, tmp_path / "one.csv", address, progress=False, log=lambda _: None)
-        assert (one["ran"], one["skipped"], one["failed"]) == (4, 0, {})
-        procs.append(_worker(address, "w2"))
-        _wait_workers(address, 2)
+        _wait_workers(address, 2, procs[0])
         two = C.run_campaign(jobs, tmp_path / "two.csv", address, progress=False, log=lambda _: None)
-        assert two["ran"] == 4
-        assert (tmp_path / "one.csv").read_bytes() == (tmp_path / "two.csv").read_bytes()
-        again = C.run_campaign(jobs, tmp_path / "one.csv", address, progress=False, log=lambda _: None)
+        assert (two["ran"], two["failed"]) == (4, {})
+        assert (tmp_path / "two.csv").read_bytes() == one.read_bytes()
+        shutil.copy(one, tmp_path / "again.csv")
+        again = C.run_campaign(jobs, tmp_path / "again.csv", address, progress=False, log=lambda _: None)
         assert (again["ran"], again["skipped"]) == (0, 4)
-        lines = (tmp_path / "two.csv").read_text().splitlines(keepends=True)
+        assert (tmp_path / "again.csv").read_bytes() == one.read_bytes()
+        lines = one.read_text().splitlines(keepends=True)
         (tmp_path / "killed.csv").write_text("".join(lines[:3]) + lines[3][:20])  # header, 2 rows, a torn row
         resumed = C.run_campaign(jobs, tmp_path / "killed.csv", address, progress=False, log=lambda _: None)
         assert (resumed["ran"], resumed["skipped"]) == (2, 2)
-        assert (tmp_path / "killed.csv").read_bytes() == (tmp_path / "two.csv").read_bytes()
-        # the command, on the same cluster: all skipped, figures written
-        shutil.copy(tmp_path / "two.csv", tmp_path / "cli.csv")
+        assert (tmp_path / "killed.csv").read_bytes() == one.read_bytes()
+        # the command on the same cluster (everything already done: skipped), figures written
+        shutil.copy(one, tmp_path / "cli.csv")
         spec = tmp_path / "tiny.json"
-        spec.write_text(__import__("json").dumps(TINY))
+        spec.write_text(json.dumps(TINY))
         assert C.main([str(spec), "--out", str(tmp_path / "cli.csv"), "--scheduler", address, "--no-progress"]) == 0
         assert (tmp_path / "cli_rms_pos_m.png").stat().st_size > 1000
     finally:
         for p in reversed(procs):
             stop_process(p, timeout_s=10.0)
     assert all(p.poll() is not None for p in procs)
-
-
-@pytest.mark.slow
-def test_campaign_on_a_local_cluster(tmp_path):
-    """The default cluster (LocalCluster, one worker here): the same rows as the in-process runs of the jobs."""
-    spec = {**TINY, "controllers": ["pid"], "seeds": 1, "duration_s": 1.0}
-    jobs = C.jobs_of(spec)
-    t0 = time.perf_counter()
-    res = C.run_campaign(jobs, tmp_path / "local.csv", None, workers=1, progress=False, log=lambda _: None)
-    assert (res["ran"], res["failed"]) == (1, {}), res
-    assert res["wall_s"] <= time.perf_counter() - t0
-    assert C.Table(tmp_path / "local.csv").rows[jobs[0].id] == C.run_job(jobs[0])
