@@ -169,9 +169,14 @@ def failed(row: dict) -> bool:
     return bool(row["diverged"]) or not row["max_pos_m"] <= FAIL_MAX_POS_M
 
 
+def _ordered(rows: list[dict]) -> list[dict]:
+    """Rows in plant order: the bootstrap's resamples, and so its CIs, do not depend on the table's row order."""
+    return sorted(rows, key=lambda r: (r["case"], r["scenario"], r["controller"], r["seed"], r["sample"]))
+
+
 def cells(rows: list[dict]) -> dict[tuple, list[dict]]:
     out: dict[tuple, list[dict]] = {}
-    for r in rows:
+    for r in _ordered(rows):
         out.setdefault((r["case"], r["scenario"], r["controller"]), []).append(r)
     return out
 
@@ -200,7 +205,7 @@ def paired(rows: list[dict], kind: str, ref: str = "pid", metric: str = "rms_pos
     """``kind`` against ``ref`` on the same plants (seed, sample) of each case/scenario: mean difference and ratio
     of means with paired bootstrap CIs, over the samples neither diverged on (and ``where(row)`` holds)."""
     rng = np.random.default_rng(BOOT_SEED)
-    by = {(r["case"], r["scenario"], r["controller"], r["seed"], r["sample"]): r for r in rows}
+    by = {(r["case"], r["scenario"], r["controller"], r["seed"], r["sample"]): r for r in _ordered(rows)}
     out = {}
     for case, scen in sorted({(r["case"], r["scenario"]) for r in rows}):
         pairs = []

@@ -136,5 +136,6 @@ def test_the_report_has_a_row_per_cell_and_the_claim_column():
     rng = np.random.default_rng(6)
     pid = rng.uniform(0.1, 0.2, 20)
     md = MC.report_md(_rows("pid", pid) + _rows("adaptive", 0.4 * pid))
+    assert MC.report_md(_rows("adaptive", 0.4 * pid)[::-1] + _rows("pid", pid)[::-1]) == md  # order-free
     assert "| case2 | adaptive | 20 |" in md and "| case2 | pid | 20 |" in md
     assert "| case2 | adaptive | rms_pos_m | all | 20 |" in md and "holds (CI below 0.5)" in md
