@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 import zenoh
@@ -42,6 +43,7 @@ from gcs_scripts.fly_rectangle import FlightResult, fly
 from gcs_scripts.gcs_client import GcsError
 from gcs_scripts.report_data import Recording, load_recording
 from gcs_scripts.telemetry import Recorder
+from quadsil_common import schemas
 from quadsil_common.mav import mavutil
 from quadsil_common.metrics import euler_from_quaternion
 from quadsil_common.zenoh_config import client_config, client_config_json5, endpoint, free_local_port
@@ -210,127 +212,29 @@ def flight_a(vehicle, session, tmp_path_factory) -> RecordedFlight:
 
 
 # --- schema ------------------------------------------------------------------------------------------------
+# The shipped JSON Schemas (quadsil_common/schemas, docs/telemetry.md "Records") are the one definition of every
+# record's fields, types and units; the tests below add what a schema cannot say (physics across fields).
+
+VALIDATORS = {t: jsonschema.Draft202012Validator(schemas.schema(t)) for t in schemas.TOPICS}
+
+
+def schema_problems(rec: dict, topic: str) -> list[str]:
+    """Where `rec` breaks its topic's shipped JSON Schema, and any null: a NaN in this nominal flight is a bug."""
+    out = [f"{'/'.join(map(str, e.absolute_path)) or 'record'}: {e.message[:160]}"
+           for e in VALIDATORS[topic].iter_errors(rec)]
+    out += [f"{k} holds a null (NaN)" for k, v in rec.items() if v is None or (isinstance(v, list) and None in v)]
+    return out
 
 
 def _num(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _vec(n: int):
-    return lambda v: isinstance(v, list) and len(v) == n and all(_num(x) for x in v)
-
-
-def _bool(v) -> bool:
-    return isinstance(v, bool)
-
-
-def _str(v) -> bool:
-    return isinstance(v, str) and bool(v)
-
-
-def _int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-V3, V4 = _vec(3), _vec(4)
-COMMON = {  # docs/telemetry.md, "Records": schema, the publisher's sequence numbers, simulated time
-    "schema": lambda v: v == 1,
-    "tx_seq": lambda v: _int(v) and v >= 0,
-    "tx_dropped": lambda v: _int(v) and v >= 0,
-    "t_s": lambda v: _num(v) and v >= 0.0,
-}
-STATE = {
-    **COMMON,
-    "time_usec": _int,
-    "p_ned_m": V3,
-    "v_ned_m_s": V3,
-    "q_wxyz": V4,
-    "euler_rad": V3,
-    "omega_frd_rad_s": V3,
-    "specific_force_frd_m_s2": V3,
-    "landed": _bool,
-    "crashed": _bool,
-    "link": lambda v: v in ("waiting", "free_run", "lockstep"),
-}
-MOTORS = {**COMMON, "motor_cmd_01": V4, "voltage_v": V4, "rotor_rad_s": V4, "power_w": V4}
-CONTROL_ALWAYS = {
-    **COMMON,
-    "mode": _str,
-    "armed": _bool,
-    "controller": lambda v: v in ("adaptive", "nonadaptive", "pid"),
-    "p_ned_m": V3,
-    "v_ned_m_s": V3,
-    "euler_rad": V3,
-    "omega_frd_rad_s": V3,
-    "p_ref_ned_m": V3,
-    "psi_ref_rad": _num,
-    "motor_cmd": V4,
-    "state_source": lambda v: v == "truth",  # docs/telemetry.md: this flight flies on ODOMETRY (EKF2_EN = 0)
-}
-CONTROL_ADAPTIVE = {  # docs/telemetry.md, "While the controller runs"
-    "p_d_ned_m": V3,
-    "pd_dot_ned_m_s": V3,
-    "pd_ddot_ned_m_s2": V3,
-    "p_err_ned_m": V3,
-    "s_m_s": V3,
-    "eta_hat_m_s2": V3,
-    "u_m_s2": V3,
-    "u_applied_m_s2": V3,
-    "thrust_n": _num,
-    "euler_d_rad": V3,
-    "euler_d_dot_rad_s": V3,
-    "z1_rad": V3,
-    "omega_d_rad_s": V3,
-    "omega_c_rad_s": V3,
-    "omega_c_dot_rad_s2": V3,
-    "alpha_rad": V3,
-    "e_rad": V3,
-    "z2_rad_s": V3,
-    "zeta_hat_rad_s2": V3,
-    "torque_nm": V3,
-    "thrust_alloc_n": _num,
-    "torque_alloc_nm": V3,
-    "omega_want_rad_s": V4,
-    "omega_hat_rad_s": V4,
-    "voltage_v": V4,
-    "tilt_limited": _bool,
-    "saturated": _bool,
-}
-STATUS = {
-    **COMMON,
-    "mode": _str,
-    "custom_mode": _int,
-    "armed": _bool,
-    "landed": _bool,
-    "landed_state": lambda v: _int(v) and 0 <= v <= 4,
-    "system_status": lambda v: _int(v) and 0 <= v <= 8,
-    "failsafes": lambda v: isinstance(v, list) and all(_str(x) for x in v),
-    "controller": _str,
-    "active": _bool,
-    "battery_remaining": lambda v: _num(v) and 0.0 <= v <= 1.0,
-}
-# The failure detector's fields in `status` (autopilot/runtime.py failure_fields): checked where they are tested.
-STATUS_FAILURE_FIELDS = ("failure_detector", "critical_failure", "failures_injected")
-
-
-def status_problems(r: dict, spec: dict = STATUS) -> list[str]:
-    return schema_problems({k: v for k, v in r.items() if k not in STATUS_FAILURE_FIELDS}, spec)
-
-
-MISSION_EVENTS = {
-    "ItemReached": {"seq": _int},
-    "CurrentChanged": {"seq": _int},
-    "MissionComplete": {},
-    "Landed": {},
-    "plan": {"mission_type": _int, "what": _str},
-}
-
-
-def schema_problems(rec: dict, spec: dict, exact: bool = True) -> list[str]:
-    out = [f"{k}={rec.get(k)!r}" for k, ok in spec.items() if k not in rec or not ok(rec[k])]
-    if exact:
-        out += [f"undocumented field {k}" for k in rec if k not in spec]
-    return out
+def test_the_shipped_schemas_are_valid_json_schemas():
+    for topic in (*schemas.TOPICS, schemas.ALIVE):
+        s = schemas.schema(topic)
+        jsonschema.Draft202012Validator.check_schema(s)
+        assert s["title"] == schemas.schema_name(topic) and s["type"] == "object"
 
 
 def wrap(a):
@@ -349,7 +253,7 @@ def test_state_records_follow_the_schema(flight_a):
     recs = [r for _, r in flight_a.raw("state")]
 
     def check(r):
-        out = schema_problems(r, STATE)
+        out = schema_problems(r, "state")
         if out:
             return out
         if abs(r["time_usec"] - r["t_s"] * 1e6) > 1.0:
@@ -384,7 +288,7 @@ def test_motors_records_follow_the_schema(flight_a):
     recs = [r for _, r in flight_a.raw("motors")]
 
     def check(r):
-        out = schema_problems(r, MOTORS)
+        out = schema_problems(r, "motors")
         if out:
             return out
         cmd, volts, w = (np.array(r[k]) for k in ("motor_cmd_01", "voltage_v", "rotor_rad_s"))
@@ -411,9 +315,10 @@ def test_control_records_follow_the_schema(flight_a):
     running = [r for r in recs if "p_d_ned_m" in r]
 
     def check(r):
-        with_internals = "p_d_ned_m" in r
-        spec = {**CONTROL_ALWAYS, **(CONTROL_ADAPTIVE if with_internals else {})}
-        out = schema_problems(r, spec)
+        with_internals = "p_d_ned_m" in r  # the schema requires the adaptive controller's internals with it
+        out = schema_problems(r, "control")
+        if r.get("state_source") != "truth":  # docs/telemetry.md: this flight flies on ODOMETRY (EKF2_EN = 0)
+            out.append(f"state_source {r.get('state_source')!r}")
         if out or not with_internals:
             return out
         if not r["armed"]:
@@ -448,19 +353,12 @@ def test_control_records_follow_the_schema(flight_a):
 
 def test_status_and_mission_records_follow_the_schema(flight_a):
     status = [r for _, r in flight_a.raw("status")]
-    assert not check_records(status, status_problems)[:5]
+    assert not check_records(status, lambda r: schema_problems(r, "status"))[:5]
     assert any(r["armed"] and not r["landed"] and r["active"] for r in status)
 
     mission = [r for _, r in flight_a.raw("mission")]
 
-    def check(r):
-        out = schema_problems(r, COMMON, exact=False)
-        ev = r.get("event")
-        if ev not in MISSION_EVENTS:
-            return out + [f"unknown event {ev!r}"]
-        return out + schema_problems(r, {**COMMON, "event": _str, **MISSION_EVENTS[ev]})
-
-    assert not check_records(mission, check)
+    assert not check_records(mission, lambda r: schema_problems(r, "mission"))
     reached = [r["seq"] for r in mission if r["event"] == "ItemReached"]
     items = len(flight_a.result.items)
     assert reached == list(range(items))  # every item once, in order: nothing lost, nothing reordered
@@ -521,9 +419,9 @@ def test_liveliness_and_queryables(vehicle, session):
     assert len(params) == 1 and params[0]["schema"] == 1 and _num(params[0]["t_s"])
     assert params[0]["params"]["CTRL_TYPE"] == 0 and params[0]["params"]["MAV_SYS_ID"] == SYSID
     status = _get(session, "status")
-    # a queryable's answer is no stream record: no tx_seq/tx_dropped
-    reply_spec = {k: v for k, v in STATUS.items() if not k.startswith("tx_")}
-    assert len(status) == 1 and not status_problems(status[0], reply_spec)
+    # a queryable's answer is no stream record: no tx_seq/tx_dropped, otherwise a status record
+    assert len(status) == 1 and "tx_seq" not in status[0] and "tx_dropped" not in status[0]
+    assert not schema_problems({**status[0], "tx_seq": 0, "tx_dropped": 0}, "status")
     deadline = time.monotonic() + 10.0
     while True:  # tokens reach a new client through the router asynchronously: ask again until they are there
         alive = [
