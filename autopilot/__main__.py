@@ -58,6 +58,16 @@ simulator watchdog:
 """
 
 
+def _version() -> str:
+    """The quadsil distribution's version (pyproject.toml's, the one source), "0+unknown" if not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("quadsil")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
 def _remotes(values: list[str] | None, default_port: int) -> list:
     if not values:
         return [(ports.LOCALHOST, default_port)]
@@ -74,6 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     ap.add_argument("--instance", "-i", type=int, default=0, help="vehicle instance N: sysid 1+N, ports +N")
     ap.add_argument(
         "--seed",

@@ -39,6 +39,11 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         return 0 if argv else 2
     cmd, rest = argv[0], argv[1:]
+    if cmd in ("-V", "--version"):
+        from quadsil import __version__
+
+        print(f"quadsil {__version__}")
+        return 0
     if cmd not in COMMANDS:
         print(f"quadsil: unknown command {cmd!r}; one of: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2

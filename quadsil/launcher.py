@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import logging
 import os
 import re
 import signal
@@ -50,6 +51,7 @@ MAX_INSTANCE = 200  # the autopilot's --instance range is 0..200
 
 
 _print_lock = threading.RLock()  # re-entrant: the signal handler may print while main holds it
+log = logging.getLogger("quadsil.up")
 
 
 def say(line: str, file=None) -> None:
@@ -364,6 +366,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="Start a vehicle: simulator + autopilot for instance N, until Ctrl-C.",
         epilog="Arguments after `--` are passed to the autopilot unchanged.",
     )
+    from quadsil import __version__
+
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0,
+                   help="also the command line of every process started")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="only warnings and errors (on stderr): no connection help, no echo of the processes' output")
     p.add_argument("--instance", "-i", type=int, default=0, help="vehicle instance N (default 0)")
     p.add_argument("--count", "-n", type=int, default=1,
                    help="start C vehicles, instances N .. N+C-1 (like sim_vehicle.py -n; default 1)")
@@ -449,6 +458,7 @@ def fleet(args, sim_args: list[str], ap_args: list[str]) -> list[VehicleProcesse
     for k in range(args.count):
         instance = args.instance + k
         echo = say if args.count == 1 else (lambda line, i=instance: say(f"[{i}]{line}"))
+        echo = None if args.quiet else echo
         out.append(VehicleProcesses(
             instance,
             seed=None if args.seed is None else args.seed + k,
@@ -479,6 +489,7 @@ def main(argv: list[str] | None = None) -> int:
     if problem:
         say(f"quadsil up: {problem}", file=sys.stderr)
         return 2
+    handlers = _log_to_console(logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO)
 
     stopping = {"signal": None}
 
@@ -493,23 +504,26 @@ def main(argv: list[str] | None = None) -> int:
     vehicles: list[VehicleProcesses] = []
     rc = 0
     try:
-        router, sim_args, ap_args = telemetry_args(args, lambda line: say(f"quadsil up: {line}"))
+        router, sim_args, ap_args = telemetry_args(args, log.info)
         for k in range(args.count):
-            say(connection_help(args.instance + k, args.bind))
+            if not args.quiet:
+                say(connection_help(args.instance + k, args.bind))
         vehicles = fleet(args, sim_args, ap_args + extra)  # extras last: they win over ours
         for v in vehicles:  # every simulator and autopilot started, then each must reach lockstep
+            log.debug("instance %d: %s", v.instance, " ".join(v.sim_cmdline))
+            log.debug("instance %d: %s", v.instance, " ".join(v.autopilot_cmdline))
             v.start()
         for v in vehicles:
             v.wait_lockstep()
         which = f"vehicle {args.instance}" if args.count == 1 else \
             f"{args.count} vehicles (instances {args.instance}..{args.instance + args.count - 1})"
-        say(f"quadsil up: {which} ready (HIL lockstep established); Ctrl-C stops {'it' if args.count == 1 else 'them'}")
+        log.info("%s ready (HIL lockstep established); Ctrl-C stops %s", which, "it" if args.count == 1 else "them")
         while rc == 0:
             for v in vehicles:
                 dead = v.dead()
                 if dead:
-                    say(f"quadsil up: {dead}\nquadsil up: stopping the other process"
-                        + ("" if args.count == 1 else "es of every vehicle"))
+                    log.warning("%s", dead)
+                    log.warning("stopping the other process%s", "" if args.count == 1 else "es of every vehicle")
                     rc = 1
                     break
             else:
@@ -518,9 +532,9 @@ def main(argv: list[str] | None = None) -> int:
         _stop_all(vehicles)
         codes = "; ".join(", ".join(f"{k} {_describe(c)}" for k, c in v.exit_codes.items()) for v in vehicles)
         what = "vehicle stopped" if args.count == 1 else f"{len(vehicles)} vehicles stopped"
-        say(f"quadsil up: {stopping['signal'] or 'SIGINT'}: {what} ({codes})")
+        log.info("%s: %s (%s)", stopping["signal"] or "SIGINT", what, codes)
     except VehicleError as e:
-        say(f"quadsil up: {e}", file=sys.stderr)
+        log.error("%s", e)
         rc = 1
     finally:
         _stop_all(vehicles)  # idempotent: by pid, SIGTERM then SIGKILL
@@ -528,7 +542,35 @@ def main(argv: list[str] | None = None) -> int:
             router.close()
         for s, h in old.items():
             signal.signal(s, h)
+        for h in handlers:
+            log.removeHandler(h)
     return rc
+
+
+class _Below(logging.Filter):
+    def __init__(self, level: int):
+        super().__init__()
+        self.level = level
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno < self.level
+
+
+def _log_to_console(level: int) -> list[logging.Handler]:
+    """`quadsil up`'s own lines: below WARNING to stdout, warnings and errors to stderr, whole lines only."""
+    out = logging.StreamHandler(sys.stdout)
+    out.addFilter(_Below(logging.WARNING))
+    err = logging.StreamHandler(sys.stderr)
+    err.setLevel(logging.WARNING)
+    handlers = [out, err]
+    for h in handlers:
+        h.setFormatter(logging.Formatter("quadsil up: %(message)s"))
+        h.createLock()
+        h.lock = _print_lock  # never interleaved with the children's echoed lines (say)
+        log.addHandler(h)
+    log.setLevel(level)
+    log.propagate = False
+    return handlers
 
 
 def _stop_all(vehicles: list[VehicleProcesses]) -> None:

@@ -47,6 +47,16 @@ def _non_negative(text: str) -> float:
     return v
 
 
+def _version() -> str:
+    """The quadsil distribution's version (pyproject.toml's, the one source), "0+unknown" if not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("quadsil")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
 def _home(text: str) -> tuple[float, float, float]:
     try:
         return ports.parse_home(text)
@@ -79,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="quadsil simulator: the paper's quadrotor and DC motors, HIL link to the autopilot.",
         epilog="Binds 127.0.0.1 unless --bind says otherwise; never sends HEARTBEAT. Stop it with Ctrl-C or SIGTERM.",
     )
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     p.add_argument("--instance", "-i", type=int, default=0, help="instance N (sysid 1+N, port 4560+N)")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--scenario", default="ground",

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+import timing
 import yaml
 
 from quadsil import launcher
@@ -129,10 +130,10 @@ def test_healthcheck_probe(answer):
     # the probe introduced itself as an onboard controller (never a GCS the failsafe would follow)
     assert fake.heard and fake.heard[0] == ("HEARTBEAT", mavlink.MAV_TYPE_ONBOARD_CONTROLLER, hc.PROBE_SYSID)
     if answer:
-        assert why is None and elapsed < 1.0
+        assert why is None and elapsed < timing.wall_bound(1.0), timing.describe()
     else:
         assert why == f"no HEARTBEAT from system 3 on udp 127.0.0.1:{fake.port} within 1 s"
-        assert 1.0 <= elapsed < 1.5  # bounded by its timeout
+        assert 1.0 <= elapsed < 1.0 + timing.wall_bound(0.5), timing.describe()  # bounded by its timeout
 
 
 def test_healthcheck_exit_codes(capsys):

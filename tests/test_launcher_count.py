@@ -48,6 +48,14 @@ def test_count_home_bind_reach_every_command_line(monkeypatch):
         assert "--bind" not in sim  # the HIL link stays on loopback
 
 
+def test_quiet_echoes_no_process_output(monkeypatch):
+    monkeypatch.delenv(ports.SPEED_ENV, raising=False)
+    args, _ = _parse("-q", "--count", "2")
+    assert [v.echo for v in launcher.fleet(args, [], [])] == [None, None]
+    args, _ = _parse("-v")
+    assert launcher.fleet(args, [], [])[0].echo is launcher.say
+
+
 def test_px4_environment_names_are_the_defaults(monkeypatch):
     monkeypatch.setenv("PX4_SIM_SPEED_FACTOR", "4")
     monkeypatch.setenv("PX4_HOME_LAT", "10"), monkeypatch.setenv("PX4_HOME_LON", "-20")

@@ -3,6 +3,7 @@ arguments passed through, both children stopped by pid (also on exceptions), a d
 other one stopped, SIGTERM forwarded."""
 
 import functools
+import logging
 import os
 import re
 import signal
@@ -12,6 +13,7 @@ import threading
 import time
 
 import pytest
+import timing
 from test_sim_support import free_udp_port
 
 from quadsil import launcher
@@ -44,7 +46,7 @@ FAKE_AUTOPILOT = textwrap.dedent(
     while not stop:
         now = time.monotonic()
         if args.die_after is not None and now - t0 > args.die_after:
-            print(f"fake autopilot: dying at {time.monotonic():.3f}", flush=True)  # CLOCK_MONOTONIC: system-wide
+            print(f"fake autopilot: dying at {time.time():.3f}", flush=True)  # the clock of a log record's created
             sys.exit(args.exit_code)
         if now - last_hb > 1.0:
             s.sendto(codec.heartbeat_encode(2, 12, 0, 0, 3).pack(codec), sim)
@@ -143,27 +145,32 @@ def test_up_reports_a_dead_child_within_a_second_and_stops_the_other(monkeypatch
     argv = ["--instance", "1", "--hil-port", str(free_udp_port()), "--speed", "0", "--no-zenoh",
             "--", "--die-after", "2.0"]
     said = []
-    real_say = launcher.say
 
-    def timed_say(line, file=None):
-        said.append((time.monotonic(), line))
-        real_say(line, file)
+    class Timed(logging.Handler):
+        def emit(self, record):
+            said.append((record.created, record.getMessage()))
 
-    monkeypatch.setattr(launcher, "say", timed_say)
-    rc = launcher.main(argv)
-    out = capsys.readouterr().out
+    timed = Timed()
+    launcher.log.addHandler(timed)
+    try:
+        rc = launcher.main(argv)
+    finally:
+        launcher.log.removeHandler(timed)
+    captured = capsys.readouterr()
+    out = captured.out
     assert rc == 1
     assert "vehicle 1: system id 2" in out and "mavproxy.py --master=udp:127.0.0.1:14550" in out
     assert "udpin:127.0.0.1:14541" in out
     assert "ready (HIL lockstep established)" in out
-    assert "the autopilot (pid" in out and "exit code 7" in out and "stopping the other process" in out
+    # the launcher's warnings go to stderr, its information to stdout (logging, -v/-q)
+    assert "the autopilot (pid" in captured.err and "exit code 7" in captured.err
+    assert "quadsil up: stopping the other process" in captured.err and "the autopilot (pid" not in out
     ap_died = made[0].autopilot
     died = float(re.search(r"fake autopilot: dying at (\d+\.\d+)", "\n".join(ap_died.lines)).group(1))
     reported = next(t for t, line in said if "the autopilot (pid" in line)
     # reported within a second of the death (0.2 s polls + reading the dead child's last output); wall start-up
     # time is not bounded here: it is the machine's load, not the launcher's
-    print(f"death to report: {reported - died:.2f} s")
-    assert 0 < reported - died < 1.0
+    assert 0 < reported - died < timing.wall_bound(1.0), f"{reported - died:.2f} s, {timing.describe()}"
     assert not _alive(made[0].sim.pid) and not _alive(ap_died.pid)
     # stopped by our SIGTERM (0), never SIGKILLed; or it had seen the autopilot's port close first and was exiting
     # on its own (3), the SIGTERM possibly landing during its interpreter's shutdown (-15, default handlers again)
