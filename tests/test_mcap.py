@@ -168,6 +168,42 @@ def test_a_cut_file_is_read_up_to_its_last_complete_chunk(tmp_path):
     assert full.complete and full.messages == 500 and not full.notes
 
 
+def test_the_schemas_refuse_what_docs_telemetry_md_does_not_allow():
+    """Each shipped schema accepts a documented record and refuses each kind of mistake (so a validation
+    that passes means something)."""
+    common = {"schema": 1, "tx_seq": 0, "tx_dropped": 0, "t_s": 1.0}
+    v3 = [0.1, -0.2, 0.3]
+    state = {**common, "time_usec": 1_000_000, "p_ned_m": v3, "v_ned_m_s": v3, "q_wxyz": [1.0, 0.0, 0.0, 0.0],
+             "euler_rad": v3, "omega_frd_rad_s": v3, "specific_force_frd_m_s2": [0.0, 0.0, -9.81], "landed": True,
+             "crashed": False, "link": "lockstep"}
+    control = {**common, "mode": "Hold", "armed": False, "controller": "adaptive", "p_ned_m": v3, "v_ned_m_s": v3,
+               "euler_rad": v3, "omega_frd_rad_s": v3, "p_ref_ned_m": v3, "psi_ref_rad": 0.0,
+               "motor_cmd": [0.0] * 4, "state_source": "truth"}
+    mission = {**common, "event": "ItemReached", "seq": 3}
+
+    def ok(topic, rec) -> bool:
+        return jsonschema.Draft202012Validator(schemas.schema(topic)).is_valid(rec)
+
+    assert ok("state", state) and ok("control", control) and ok("mission", mission)
+    assert ok("state", {**state, "p_ned_m": [None, 0.0, 0.0]})  # a NaN arrives as null (docs)
+    assert ok("control", {**control, "state_source": "ekf", "true_p_ned_m": v3})
+    refused = [
+        ("state", {**state, "undocumented": 1}),  # a new field needs its line in the schema
+        ("state", {**state, "p_ned_m": [0.0, 0.0]}),  # vector length
+        ("state", {**state, "link": "bogus"}),  # enum
+        ("state", {**state, "landed": 1}),  # bool, not a number
+        ("state", {k: x for k, x in state.items() if k != "tx_seq"}),  # the sequence numbers are required
+        ("state", {**state, "schema": 2}),  # another schema version
+        ("control", {**control, "p_d_ned_m": v3}),  # internals come all together
+        ("control", {**control, "true_p_ned_m": v3}),  # the truth only beside the EKF's estimate
+        ("control", {**control, "controller": "mpc"}),
+        ("mission", {**common, "event": "ItemReached"}),  # an event's data
+        ("mission", {**mission, "reason": "x"}),  # another event's field
+        ("mission", {**common, "event": "Teleported"}),
+    ]
+    assert [(t, r) for t, r in refused if ok(t, r)] == []
+
+
 # --- a real vehicle ----------------------------------------------------------------------------------------
 
 
