@@ -11,7 +11,9 @@ Two vehicles, one per group: ``link`` rows (GCS and offboard link loss, whose ti
 at ``--speed 2``: the trigger's delay takes from the timeout to the timeout + :data:`DETECT_WALL_S` of wall time,
 and at most 2 × that window in simulated time (less when the machine cannot keep the pace; the pacer may catch up
 within it, so 2 × the wall delay itself is no bound); ``fast`` rows (battery, geofence: simulated-time triggers)
-fly at ``--speed 0``. Tiny batteries (BAT1_CAPACITY 100 mAh, BAT_I_IDLE 10 A once airborne) and short
+fly at ``--speed 0``; so do the simulator's loss (SIGSTOP/SIGCONT by its pid), an injected motor failure
+(terminated by the failure detector) and the GPS loss (a strict xfail until the runtime feeds the position check).
+Tiny batteries (BAT1_CAPACITY 100 mAh, BAT_I_IDLE 10 A once airborne) and short
 timeouts keep the whole file in about a minute (docs/failsafes.md, "how to test it yourself").
 """
 
@@ -224,6 +226,9 @@ class Row:
     setup: Callable | None = None  # (pilot) -> None: after start, before the trigger
     wall_timeout_s: float | None = None  # a wall-clock trigger: its timeout (checked in simulated time too)
     ground: dict = field(default_factory=dict)  # parameters set on the ground before the takeoff
+    cleanup: Callable | None = None  # (pilot) -> None: after the row, pass or fail (a fault cleared)
+    detect_s: float = 30.0  # wall seconds to wait for the first STATUSTEXT
+    xfail: str = ""  # a known defect: the row is a strict xfail naming its issue
 
 
 def gcs_silent(p: Pilot) -> None:
@@ -246,6 +251,28 @@ def to_the_fence(p: Pilot) -> None:
     p.offboard((30.0, 0.0, -ALT_M))  # the issue's case, scaled: an offboard target far beyond the circle
 
 
+def inject(unit: int, ftype: int, instance: int = 1) -> Callable:
+    def trigger(p: Pilot) -> None:
+        assert p.call(M.MAV_CMD_INJECT_FAILURE, unit, ftype, instance) == M.MAV_RESULT_ACCEPTED, p.said()
+    return trigger
+
+
+def sim_paused(p: Pilot) -> None:
+    """The simulator stopped (SIGSTOP by its pid) for twice the autopilot's --sim-timeout (1 s), then resumed."""
+    import os
+    import signal
+
+    os.kill(p.v.sim.pid, signal.SIGSTOP)
+    try:
+        assert p.until(lambda: any("Failsafe: simulator lost" in s for _, s, _ in p.texts[-10:]), 5.0), p.said()
+        p.until(lambda: False, 1.0)
+    finally:
+        os.kill(p.v.sim.pid, signal.SIGCONT)
+
+
+FD_TERMINATE = {"SYS_FAILURE_EN": 1, "FD_FAIL_R": 15.0, "FD_FAIL_P": 15.0, "CBRK_FLIGHTTERM": 0}
+GPS_PENDING = ("issue 11: the runtime does not yet call Flight.position_update (one line in "
+               "autopilot/runtime.detect_failures, see docs/failsafes.md#position-loss)")
 TINY = {"BAT1_CAPACITY": 100.0, "BAT_LOW_THR": 0.5, "BAT_CRIT_THR": 0.3, "BAT_EMERGEN_THR": 0.2}
 
 
@@ -296,6 +323,15 @@ ROWS = [
     _bat(P.LOW_BAT_LAND, LAND, "Battery critical: landing", "landed"),
     _bat(P.LOW_BAT_RETURN, RTL, "Battery critical: returning", "landed"),  # then Land at the emergency
     _bat(P.LOW_BAT_RETURN_TERMINATE, RTL, "Battery critical: returning", "terminated"),
+    # simulator lost in the air: no action is possible (time stops with it); the flight carries on when it is back
+    Row("simulator-lost", "fast", {}, sim_paused, None, "Simulator link regained", "holding"),
+    # motor 1 off at 8 m (as tests/test_failure_injection.py): the attitude check at 15 deg terminates the flight
+    Row("motor-failure-terminate", "fast", FD_TERMINATE, inject(101, 1), None,
+        "Critical failure detected: terminate flight", "terminated", start="fresh", ground={"MIS_TAKEOFF_ALT": 8.0},
+        cleanup=inject(101, 0)),
+    # GPS off (position lost after 5 s of simulated time) in Hold: descend, land, disarm
+    Row("gps-loss-hold", "fast", {"SYS_FAILURE_EN": 1}, inject(4, 1, 0), LAND, "Position lost: descending",
+        "landed", cleanup=inject(4, 0, 0), detect_s=10.0, xfail=GPS_PENDING),
 ]
 
 
@@ -349,12 +385,25 @@ def fly(p: Pilot, row: Row) -> None:
     p.set_all(row.params)
     mode_before, mark = p.mode, p.t_s
     p.max_r = math.hypot(p.pos[0], p.pos[1])
+    try:
+        _trigger_and_check(p, row, mode_before, mark)
+        _final(p, row)
+    finally:
+        p.beating, p.target = True, None
+        if row.cleanup is not None:
+            p.set_all({"SYS_FAILURE_EN": 1})
+            row.cleanup(p)
+        p.set_all({k: COMMON.get(k, DEFAULTS[k]) for k in p.touched if k in DEFAULTS})
+        p.touched.clear()
+
+
+def _trigger_and_check(p: Pilot, row: Row, mode_before, mark: float) -> None:
     row.trigger(p)
     cut_w, cut_s = p.last_beat if row.trigger is gcs_silent else p.last_sp if row.trigger is offboard_silent \
         else (time.monotonic(), p.t_s)
     try:
         first = "GCS link lost" if row.trigger is gcs_silent else row.text
-        assert p.until(lambda: p.heard(first, mark) is not None, 30.0), (row.id, p.said())
+        assert p.until(lambda: p.heard(first, mark) is not None, row.detect_s), (row.id, p.said())
         if row.wall_timeout_s is not None:  # a wall-clock timeout: its delay bounded in wall and simulated time
             at_s, at_w = p.heard(first, mark)
             wall, sim = at_w - cut_w, at_s - cut_s
@@ -367,9 +416,6 @@ def fly(p: Pilot, row: Row) -> None:
             assert p.mode in (mode_before, HOLD, TAKEOFF), row.id
     finally:
         p.beating, p.target = True, None
-    _final(p, row)
-    p.set_all({k: COMMON.get(k, DEFAULTS[k]) for k in p.touched if k in DEFAULTS})
-    p.touched.clear()
 
 
 @pytest.fixture(scope="class")
@@ -395,7 +441,8 @@ class TestLinkLoss:
 class TestSimulatedTimeTriggers:
     SPEED = "0"
 
-    @pytest.mark.parametrize("row", [r for r in ROWS if r.group == "fast"], ids=lambda r: r.id)
+    @pytest.mark.parametrize("row", [pytest.param(r, marks=pytest.mark.xfail(strict=True, reason=r.xfail))
+                                     if r.xfail else r for r in ROWS if r.group == "fast"], ids=lambda r: r.id)
     def test_row(self, pilot, row):
         fenced = getattr(pilot, "fenced", False)
         if row.id.startswith("geofence") and not fenced:
