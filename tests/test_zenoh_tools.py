@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import socket
 import threading
 import time
@@ -238,6 +239,8 @@ def test_telemetry_cli_prints_a_summary_records_and_queries(router, tmp_path, ca
         th.join(5)
     recording = report_data.load_recording(tmp_path / "r")
     assert len(recording.topic(8, "state")) > 50 and "eta_hat" in recording.topic(8, "control")
+    # the CLI records MCAP by default (docs/telemetry.md, "Recording formats"), closed: nothing to note
+    assert sorted(os.listdir(tmp_path / "r")) == ["meta.json", "recording.mcap"] and recording.notes == []
 
 
 def test_telemetry_cli_says_why_when_nothing_arrives(router, capsys):
