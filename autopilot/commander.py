@@ -429,38 +429,13 @@ class Commander:
         if act == P.DLL_ACT_HOLD:
             self.set_mode(Mode.HOLD, f"{what}: holding")
         elif act == P.DLL_ACT_RETURN and self.home is not None:
-            self.failsafe_switch(now_s, Mode.RTL, f"{what}: returning")
+            failsafe_switch(self, now_s, Mode.RTL, f"{what}: returning")
         elif act in (P.DLL_ACT_RETURN, P.DLL_ACT_LAND):
-            self.failsafe_switch(now_s, Mode.LAND, f"{what}: landing")
+            failsafe_switch(self, now_s, Mode.LAND, f"{what}: landing")
         elif act == P.DLL_ACT_TERMINATE:
             self.terminate(now_s)
         elif act == P.DLL_ACT_DISARM:
             self.disarm(now_s, force=True, why=what)
-
-    def failsafe_switch(self, now_s: float, mode: Mode, why: str) -> None:
-        """A failsafe's Return or Land: at once, or after ``COM_FAIL_ACT_T`` s of Hold (PX4 ``framework.cpp``: the
-        user has that long to notice and switch modes; a mode switch meanwhile cancels the action). Holds,
-        terminations and disarms are not delayed, nor the geofence's and the position loss's actions."""
-        delay = self.prm["COM_FAIL_ACT_T"]
-        if delay <= 0.0 or self.mode is mode or not self.in_air:
-            self.set_mode(mode, why)
-            return
-        if self.delayed is not None and self.delayed[0] is mode:
-            return  # the same action already waits
-        text = f"{why.split(':')[0]}: holding {delay:g} s"
-        if self.mode is Mode.HOLD:
-            self.say(SEV_INFO, text)
-        else:
-            self.set_mode(Mode.HOLD, text)
-        self.delayed = (mode, why, now_s + delay, self.entry_seq)
-
-    def _delayed_action(self, now_s: float) -> None:
-        mode, why, due_s, seq = self.delayed
-        if seq != self.entry_seq or not self.in_air:
-            self.delayed = None  # the user (or another failsafe) switched modes, or it landed: cancelled
-        elif now_s >= due_s:
-            self.delayed = None
-            self.set_mode(mode, why)
 
     def set_sim_link(self, alive: bool) -> None:
         """The runtime's simulator watchdog (wall clock): lost ⇒ failsafe + announcement; back ⇒ cleared."""
@@ -475,37 +450,6 @@ class Commander:
         elif Failsafe.SIM_LOST in self.failsafes:
             self.failsafes.discard(Failsafe.SIM_LOST)
             self.say(SEV_NOTICE, "Simulator link regained")
-
-    def set_position_valid(self, now_s: float, valid: bool, needs_position: bool) -> None:
-        """The horizontal position estimate was lost or came back (the flight's GPS check, simulated time).
-
-        Lost while flying (PX4 failsafe.cpp mode fallback): Position mode falls back to Altitude mode
-        (``COM_POSCTL_NAVL`` 0) or descends (1); a mode that flies on the position (``needs_position``: Hold,
-        Takeoff, Mission, Return, Land, a position or velocity offboard target) descends — AUTO.LAND flown
-        without a position (PX4's Descend, which PX4 reports as AUTO.LAND too); Altitude mode and an attitude
-        offboard target fly on. Back: the fallback to Altitude returns to Position mode (PX4 re-evaluates the
-        user's intended mode); a descent goes on as a landing where the vehicle is."""
-        if valid == self.position_valid:
-            return
-        self.position_valid = valid
-        if valid:
-            self.failsafes.discard(Failsafe.POSITION_LOST)
-            self.say(SEV_INFO, "Position regained")
-            if self.posctl_fallback and self.mode is Mode.ALTCTL and self.manual_fresh:
-                self.set_mode(Mode.POSCTL, "Position regained: position mode")
-            elif self.mode is Mode.LAND:
-                self.set_mode(Mode.LAND, again=True)  # the navigator lands from here
-            self.posctl_fallback = False
-            return
-        self.failsafes.add(Failsafe.POSITION_LOST)
-        self.say(SEV_CRITICAL, "Failsafe: position lost")
-        if not self.in_air or not needs_position:
-            return
-        if self.mode is Mode.POSCTL and int(self.prm["COM_POSCTL_NAVL"]) == 0:
-            self.posctl_fallback = True
-            self.set_mode(Mode.ALTCTL, "Position lost: altitude mode")
-        else:
-            self.set_mode(Mode.LAND, "Position lost: descending", again=True)
 
     # --- the per-step update --------------------------------------------------------------------------------
     def update(self, now_s: float, dt_s: float, snap: Snapshot, motor_cmd) -> None:
@@ -540,7 +484,7 @@ class Commander:
         if self.armed:
             _check_battery(self, now_s)
         if self.delayed is not None:
-            self._delayed_action(now_s)
+            _delayed_action(self, now_s)
 
     def arm_on_first_state(self, now_s: float, snap: Snapshot) -> Decision:
         """``--auto-arm``: forced arming on the first valid state, before that step's update (as the offline
@@ -566,14 +510,14 @@ def _check_battery(c: Commander, now_s: float) -> None:
         c.failsafes.add(Failsafe.BATTERY_CRITICAL)
         c.say(SEV_CRITICAL, f"Critical battery: {100 * rem:.0f}% remaining")
         if c.in_air and act == P.LOW_BAT_LAND:
-            c.failsafe_switch(now_s, Mode.LAND, "Battery critical: landing")
+            failsafe_switch(c, now_s, Mode.LAND, "Battery critical: landing")
         elif c.in_air and act in (P.LOW_BAT_RETURN, P.LOW_BAT_RETURN_TERMINATE):
             c._failsafe_action(P.DLL_ACT_RETURN, now_s, "Battery critical")
     if rem <= c.prm["BAT_EMERGEN_THR"] and Failsafe.BATTERY_EMERGENCY not in c.failsafes:
         c.failsafes.add(Failsafe.BATTERY_EMERGENCY)
         c.say(SEV_EMERGENCY, f"Battery emergency: {100 * rem:.0f}% remaining")
         if c.in_air and act in (P.LOW_BAT_LAND, P.LOW_BAT_RETURN) and c.mode is not Mode.LAND:
-            c.failsafe_switch(now_s, Mode.LAND, "Battery emergency: landing")
+            failsafe_switch(c, now_s, Mode.LAND, "Battery emergency: landing")
         elif c.in_air and act == P.LOW_BAT_RETURN_TERMINATE:
             c.terminate(now_s)
 
@@ -605,3 +549,61 @@ def geofence_clear(c: Commander) -> None:
     if Failsafe.GEOFENCE in c.failsafes:
         c.failsafes.discard(Failsafe.GEOFENCE)
         c.say(SEV_INFO, "Geofence: back inside")
+
+
+def failsafe_switch(c: Commander, now_s: float, mode: Mode, why: str) -> None:
+    """A failsafe's Return or Land: at once, or after ``COM_FAIL_ACT_T`` s of Hold (PX4 ``framework.cpp``: the
+    user has that long to notice and switch modes; a mode switch meanwhile cancels the action). Holds,
+    terminations and disarms are not delayed, nor the geofence's and the position loss's actions."""
+    delay = c.prm["COM_FAIL_ACT_T"]
+    if delay <= 0.0 or c.mode is mode or not c.in_air:
+        c.set_mode(mode, why)
+        return
+    if c.delayed is not None and c.delayed[0] is mode:
+        return  # the same action already waits
+    text = f"{why.split(':')[0]}: holding {delay:g} s"
+    if c.mode is Mode.HOLD:
+        c.say(SEV_INFO, text)
+    else:
+        c.set_mode(Mode.HOLD, text)
+    c.delayed = (mode, why, now_s + delay, c.entry_seq)
+
+def _delayed_action(c: Commander, now_s: float) -> None:
+    mode, why, due_s, seq = c.delayed
+    if seq != c.entry_seq or not c.in_air:
+        c.delayed = None  # the user (or another failsafe) switched modes, or it landed: cancelled
+    elif now_s >= due_s:
+        c.delayed = None
+        c.set_mode(mode, why)
+
+
+def set_position_valid(c: Commander, now_s: float, valid: bool, needs_position: bool) -> None:
+    """The horizontal position estimate was lost or came back (the flight's GPS check, simulated time).
+
+    Lost while flying (PX4 failsafe.cpp mode fallback): Position mode falls back to Altitude mode
+    (``COM_POSCTL_NAVL`` 0) or descends (1); a mode that flies on the position (``needs_position``: Hold,
+    Takeoff, Mission, Return, Land, a position or velocity offboard target) descends — AUTO.LAND flown
+    without a position (PX4's Descend, which PX4 reports as AUTO.LAND too); Altitude mode and an attitude
+    offboard target fly on. Back: the fallback to Altitude returns to Position mode (PX4 re-evaluates the
+    user's intended mode); a descent goes on as a landing where the vehicle is."""
+    if valid == c.position_valid:
+        return
+    c.position_valid = valid
+    if valid:
+        c.failsafes.discard(Failsafe.POSITION_LOST)
+        c.say(SEV_INFO, "Position regained")
+        if c.posctl_fallback and c.mode is Mode.ALTCTL and c.manual_fresh:
+            c.set_mode(Mode.POSCTL, "Position regained: position mode")
+        elif c.mode is Mode.LAND:
+            c.set_mode(Mode.LAND, again=True)  # the navigator lands from here
+        c.posctl_fallback = False
+        return
+    c.failsafes.add(Failsafe.POSITION_LOST)
+    c.say(SEV_CRITICAL, "Failsafe: position lost")
+    if not c.in_air or not needs_position:
+        return
+    if c.mode is Mode.POSCTL and int(c.prm["COM_POSCTL_NAVL"]) == 0:
+        c.posctl_fallback = True
+        c.set_mode(Mode.ALTCTL, "Position lost: altitude mode")
+    else:
+        c.set_mode(Mode.LAND, "Position lost: descending", again=True)

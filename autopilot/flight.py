@@ -126,9 +126,9 @@ class Flight:
 
     def position_update(self, now_s: float, valid: bool) -> None:
         """Whether a horizontal position is known this step (the GPS check): its loss and return act as
-        :meth:`Commander.set_position_valid` says (docs/failsafes.md, position loss)."""
+        :func:`autopilot.commander.set_position_valid` says (docs/failsafes.md, position loss)."""
         if valid != self.commander.position_valid:
-            self.commander.set_position_valid(now_s, valid, self.needs_position())
+            cmdr.set_position_valid(self.commander, now_s, valid, self.needs_position())
 
     # --- where things are -----------------------------------------------------------------------------------
     @property

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.commander import Commander, Mode
+from autopilot.commander import Commander, Mode, failsafe_switch
 from autopilot.control.nominal import NominalModel
 from autopilot.setpoints import Setpoint
 
@@ -177,9 +177,9 @@ class ManualControl:
     def on_lost(c: Commander, now_s: float, act: int) -> None:
         """The sticks went silent in Position mode: ``NAV_RCL_ACT`` (PX4's codes, as NAV_DLL_ACT's)."""
         if act == 2 and c.home is not None:
-            c.failsafe_switch(now_s, Mode.RTL, "Manual control lost: returning")
+            failsafe_switch(c, now_s, Mode.RTL, "Manual control lost: returning")
         elif act in (2, 3):
-            c.failsafe_switch(now_s, Mode.LAND, "Manual control lost: landing")
+            failsafe_switch(c, now_s, Mode.LAND, "Manual control lost: landing")
         elif act == 5:
             c.terminate(now_s)
         elif act == 6:

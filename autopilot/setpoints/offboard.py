@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.commander import Commander, Mode
+from autopilot.commander import Commander, Mode, failsafe_switch
 from autopilot.services import bounds as B
 from autopilot.setpoints import Setpoint
 from quadsil_common.geo import Origin, geodetic_to_ned
@@ -261,9 +261,9 @@ class Offboard:
     def on_lost(c: Commander, now_s: float, act: int) -> None:
         """The stream went stale in OFFBOARD: ``COM_OBL_RC_ACT``."""
         if act == 3 and c.home is not None:
-            c.failsafe_switch(now_s, Mode.RTL, "Offboard lost: returning")
+            failsafe_switch(c, now_s, Mode.RTL, "Offboard lost: returning")
         elif act == 4:
-            c.failsafe_switch(now_s, Mode.LAND, "Offboard lost: landing")
+            failsafe_switch(c, now_s, Mode.LAND, "Offboard lost: landing")
         elif act == 6:
             c.terminate(now_s)
         elif act == 7:
