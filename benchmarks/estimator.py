@@ -121,7 +121,8 @@ def fly_once(controller: str, ekf: int, seed: int, scenario: str, work: Path, ti
     tel = None
     try:
         _wait_ready(work / f"up_{tag}.log", up, timeout_s=300.0)  # start-up may compile (a stale numba cache)
-        tel = _start([PY, "-m", "quadsil", "telemetry", "--record", str(rec_dir), "--duration", str(timeout_s)],
+        tel = _start([PY, "-m", "quadsil", "telemetry", "--record", str(rec_dir), "--format", "jsonl",
+                      "--duration", str(timeout_s)],
                      work / f"tel_{tag}.log")
         fly = subprocess.run(
             [PY, "-m", "quadsil", "fly", "--connect", f"udpin:127.0.0.1:{API_PORT}", "--case", "case2",

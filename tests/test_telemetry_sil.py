@@ -195,8 +195,9 @@ def flight_a(vehicle, session, tmp_path_factory) -> RecordedFlight:
     d = tmp_path_factory.mktemp("flight_a")
     rec = Recorder(d / "rec", session=session).start()
     try:
-        # the subscription has reached the publishers once samples of both processes arrive
-        deadline = time.monotonic() + 30.0
+        # the subscription has reached the publishers once samples of both processes arrive (a ceiling, not a
+        # bound: a start-up that recompiles a dropped numba cache on a loaded machine took > 30 s)
+        deadline = time.monotonic() + 150.0
         while not all(rec.counts.get(f"{SYSID}/{t}", 0) > 10 for t in ("control", "state")):
             assert time.monotonic() < deadline, f"no telemetry from the vehicle: {rec.counts}"
             assert vehicle.ap.poll() is None and vehicle.sim.poll() is None, "a vehicle process died"
