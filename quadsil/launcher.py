@@ -350,7 +350,7 @@ def connection_help(instance: int, bind: str | None = None) -> str:
     lines = [
         f"vehicle {instance}: system id {sysid}, HIL on udp 127.0.0.1:{ports.hil_port(instance)}",
         f"  QGroundControl : listens on udp {gcs} by default (the vehicle sends there): just start it",
-        f"  MAVSDK         : System().connect('udpin://127.0.0.1:{api}')",
+        f"  MAVSDK         : Mavsdk(...).add_any_connection('udpin://127.0.0.1:{api}')",
         f"  pymavlink      : mavutil.mavlink_connection('udpin:127.0.0.1:{api}')",
         f"  MAVProxy       : mavproxy.py --master=udp:127.0.0.1:{gcs}  (instead of QGC: same port)",
     ]
@@ -491,13 +491,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     handlers = _log_to_console(logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO)
 
-    stopping = {"signal": None}
+    stopping = {"signal": None, "cleanup": False}
 
     def on_signal(signum, _frame):
-        if stopping["signal"] is None:
+        if stopping["signal"] is None and not stopping["cleanup"]:
             stopping["signal"] = signal.Signals(signum).name
-            raise KeyboardInterrupt  # unwinds to the `finally` below, which stops every child by pid
-        say("quadsil up: stopping, please wait")
+            raise KeyboardInterrupt  # unwinds to the `except` below, which stops every child by pid
+        say("quadsil up: stopping, please wait")  # never raise into the stopping itself: it would orphan children
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     router = None
@@ -529,14 +529,17 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 time.sleep(0.2)
     except KeyboardInterrupt:
+        stopping["cleanup"] = True
         _stop_all(vehicles)
         codes = "; ".join(", ".join(f"{k} {_describe(c)}" for k, c in v.exit_codes.items()) for v in vehicles)
         what = "vehicle stopped" if args.count == 1 else f"{len(vehicles)} vehicles stopped"
         log.info("%s: %s (%s)", stopping["signal"] or "SIGINT", what, codes)
     except VehicleError as e:
+        stopping["cleanup"] = True
         log.error("%s", e)
         rc = 1
     finally:
+        stopping["cleanup"] = True
         _stop_all(vehicles)  # idempotent: by pid, SIGTERM then SIGKILL
         if router is not None:
             router.close()

@@ -78,7 +78,7 @@ class SilVehicle:
     instance: int
     options: VehicleOptions
     mavlink_url: str  # pymavlink: mavutil.mavlink_connection(url) hears the vehicle's GCS link (QGC's role)
-    mavsdk_url: str  # MAVSDK: System().connect(system_address=url), the vehicle's API link (PX4's 14540+N)
+    mavsdk_url: str  # MAVSDK: Mavsdk(...).add_any_connection(url), the vehicle's API link (PX4's 14540+N)
     gcs_port: int
     api_port: int
     hil_port: int

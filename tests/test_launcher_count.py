@@ -1,17 +1,15 @@
-"""`quadsil up --count 3 --home LAT,LON,ALT`: three vehicles on their instance offsets that three pymavlink clients
-fly at once, each at the home it was given (the autopilot's GLOBAL_POSITION_INT and the simulator's GPS_RAW_INT);
-and, in-process, how `quadsil up` turns --count/--home/--bind and PX4's environment names into command lines.
-
-pymavlink, not MAVSDK: three mavsdk_server processes on top of six vehicle processes do not fit this test's
-budget on a 2-core machine (docs/testing.md#launch-options says how MAVSDK connects to each instance).
+"""`quadsil up --count 3 --home LAT,LON,ALT`: three vehicles on their instance offsets that three MAVSDK clients
+(the native binding, one Mavsdk each, in threads) fly at once, each at the home it was given (MAVSDK's position,
+from the autopilot, and its raw GPS, the simulator's HIL_GPS); and, in-process, how `quadsil up` turns
+--count/--home/--bind/-q and PX4's environment names into command lines.
 """
 
-import math
 import os
 import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -19,13 +17,16 @@ import pytest
 
 from quadsil import launcher
 from quadsil_common import ports
-from quadsil_common.mav import mavlink, mavutil
 
 REPO = Path(__file__).resolve().parents[1]
 BASE = 150  # instances 150..152: ports 4710+, 14690+, 14730+, 18720+, away from the defaults of a `quadsil up`
 HOME = (-33.8688, 151.2093, 58.0)  # Sydney: far from the Zurich default in both hemispheres' signs
-DEG_TOL = 1e-5  # ~1 m: the vehicle rests at the origin; GPS noise (sigma ~1 m walk) stays within ~3e-5 deg
-ALT_TOL_M = 5.0
+SPEED = 4  # what the project's MAVSDK tests fly at: MAVSDK's own timeouts are wall time
+START_S = 300  # wall: six processes' start-up, compiling the JIT first after an edit on a loaded 2-core machine
+WALL_S = 60.0  # per client, once all three are in lockstep: connect, health, arm, climb at 4x
+DEG_TOL = 1e-5  # ~1 m: the vehicle climbs straight up from the origin (truth state, no wind in `ground`)
+GPS_DEG_TOL = 3e-5  # ~3 m: the simulated GPS's seeded bias walk (sigma ~1 m) around the home
+ALT_TOL_M = 5.0  # the home's AMSL from MAVSDK's absolute - relative altitude (float32 metres)
 
 
 def _parse(*argv):
@@ -118,66 +119,83 @@ def test_simulator_bind_and_home_reach_the_socket_and_the_gps():
 # -- three vehicles, three clients -----------------------------------------------------------------------
 
 
-def _client(instance: int):
-    return mavutil.mavlink_connection(f"udpin:{ports.LOCALHOST}:{ports.api_remote_port(instance)}",
-                                      source_system=255, source_component=190)
-
-
-def _stop(up: subprocess.Popen, clients: dict) -> str:
-    """Close the clients, SIGTERM `quadsil up` by pid (it stops its six children by pid); its output."""
-    for c in clients.values():
-        c.close()
+def _stop(up: subprocess.Popen, log: Path) -> str:
+    """SIGTERM `quadsil up` by pid (it stops its six children by pid); its output."""
     if up.poll() is None:
         up.send_signal(signal.SIGTERM)
     try:
         up.wait(timeout=30)
-        return up.log.read_text()
+        return log.read_text()
     except subprocess.TimeoutExpired:
         up.kill()
         up.wait(timeout=10)
-        return up.log.read_text() + "\n(killed: did not stop within 30 s of SIGTERM)"
+        return log.read_text() + "\n(killed: did not stop within 30 s of SIGTERM)"
+
+
+def _fly(instance: int, results: dict) -> None:
+    """One MAVSDK client (the native binding, its own Mavsdk): connect, health, arm, take off to 2 m; what it saw."""
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.telemetry import Telemetry
+
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        m.add_any_connection(f"udpin://{ports.LOCALHOST}:{ports.api_remote_port(instance)}")
+        system = m.first_autopilot(WALL_S)
+        assert system is not None, "no autopilot"
+        tel, act = Telemetry(system), Action(system)
+        deadline = time.monotonic() + WALL_S
+        while not tel.health_all_ok():
+            assert time.monotonic() < deadline, f"health: {tel.health()}"
+            time.sleep(0.05)
+        gps = tel.raw_gps()  # GPS_RAW_INT: the simulator's HIL_GPS around its --home
+        act.set_takeoff_altitude(2.0)
+        act.arm()
+        act.takeoff()
+        while (pos := tel.position()).relative_altitude_m < 1.5:
+            assert time.monotonic() < deadline, f"no climb: {pos}"
+            time.sleep(0.05)
+        results[instance] = (system.get_system_id(), gps, pos)
+    except Exception as e:  # noqa: BLE001 - reported by the test, per vehicle
+        results[instance] = e
+    finally:
+        m.destroy()
 
 
 @pytest.mark.slow
-def test_up_count_3_three_clients_fly_three_vehicles_at_their_home(tmp_path):
-    clients = {BASE + k: _client(BASE + k) for k in range(3)}  # bound before the vehicles send
+def test_up_count_3_three_mavsdk_clients_fly_three_vehicles_at_their_home(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in (ports.SPEED_ENV, *ports.HOME_ENV)}
     home = ",".join(repr(v) for v in HOME)
     log = tmp_path / "up.log"  # a file, not a pipe nobody reads while the test flies (a full pipe stalls it)
     with open(log, "w") as out_file:
         up = subprocess.Popen(
-            [sys.executable, "-m", "quadsil", "up", "-i", str(BASE), "--count", "3", "--speed", "0", "--seed", "1",
-             f"--home={home}", "--no-zenoh", "--", "--gcs-remote", "none"],  # '=': the value starts with '-'
+            [sys.executable, "-m", "quadsil", "up", "-i", str(BASE), "--count", "3", "--speed", str(SPEED),
+             "--seed", "1", f"--home={home}", "--no-zenoh", "--lockstep-timeout", str(START_S),
+             "--", "--gcs-remote", "none"],  # '=' in --home: the value starts with '-'
             cwd=REPO, env=dict(env, PYTHONUNBUFFERED="1"), stdout=out_file, stderr=subprocess.STDOUT)
-    up.log = log
+    results: dict = {}
     try:
-        deadline = time.monotonic() + 90
+        deadline = time.monotonic() + START_S + 10
         while "ready (HIL lockstep established)" not in log.read_text() and time.monotonic() < deadline:
             assert up.poll() is None, "quadsil up exited"
             time.sleep(0.2)
-        assert "3 vehicles (instances 150..152) ready" in log.read_text(), "no lockstep within 90 s"
-        seen = {}
-        for inst, c in clients.items():
-            hb = c.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
-            assert hb is not None, f"no heartbeat from instance {inst}"
-            seen[inst] = hb.get_srcSystem()
-        assert seen == {inst: inst + 1 for inst in clients}  # three vehicles, three sysids
-        for inst, c in clients.items():  # all three take off at once
-            c.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            c.mav.command_long_send(inst + 1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, *[math.nan] * 7)
-            c.mav.command_long_send(inst + 1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        for inst, c in clients.items():
-            gps = c.recv_match(type="GPS_RAW_INT", blocking=True, timeout=30)  # the simulator's HIL_GPS
-            assert gps is not None
-            assert abs(gps.lat * 1e-7 - HOME[0]) < DEG_TOL * 3 and abs(gps.lon * 1e-7 - HOME[1]) < DEG_TOL * 3
-            up_msg = c.recv_match(type="GLOBAL_POSITION_INT", condition="GLOBAL_POSITION_INT.relative_alt > 2000",
-                                  blocking=True, timeout=30)
-            assert up_msg is not None, f"instance {inst} did not climb above 2 m"
-            assert abs(up_msg.lat * 1e-7 - HOME[0]) < DEG_TOL and abs(up_msg.lon * 1e-7 - HOME[1]) < DEG_TOL
-            assert abs(up_msg.alt * 1e-3 - up_msg.relative_alt * 1e-3 - HOME[2]) < ALT_TOL_M  # home AMSL
+        assert "3 vehicles (instances 150..152) ready" in log.read_text(), f"no lockstep within {START_S} s"
+        clients = [threading.Thread(target=_fly, args=(BASE + k, results), daemon=True) for k in range(3)]
+        for c in clients:  # all three at once
+            c.start()
+        for c in clients:
+            c.join(WALL_S + 10)
+        assert sorted(results) == [BASE, BASE + 1, BASE + 2], results
+        for inst, got in results.items():
+            assert not isinstance(got, Exception), f"instance {inst}: {got!r}"
+            sysid, gps, pos = got
+            assert sysid == inst + 1  # three vehicles, three sysids
+            assert abs(gps.latitude_deg - HOME[0]) < GPS_DEG_TOL and abs(gps.longitude_deg - HOME[1]) < GPS_DEG_TOL
+            assert abs(pos.latitude_deg - HOME[0]) < DEG_TOL and abs(pos.longitude_deg - HOME[1]) < DEG_TOL
+            assert abs(pos.absolute_altitude_m - pos.relative_altitude_m - HOME[2]) < ALT_TOL_M  # home AMSL
     except AssertionError as e:
-        raise AssertionError(f"{e}\n--- quadsil up's output:\n{_stop(up, clients)}") from None
-    out = _stop(up, clients)
+        raise AssertionError(f"{e}\n--- quadsil up's output:\n{_stop(up, log)}") from None
+    out = _stop(up, log)
     assert up.returncode == 0, out
     # every child stopped by pid: SIGTERM (exit code 0), or SIGKILL after the 5 s grace on an overloaded machine
     stopped = re.search(r"SIGTERM: 3 vehicles stopped \((.*)\)", out)
