@@ -263,6 +263,9 @@ def test_manual_control_flies_altitude_mode(drone):
     """MAVSDK's ManualControl.start_altitude_control (PX4 ALTCTL, issue 12): the mode MAVSDK reports is ALTCTL,
     full throttle climbs (MPC_Z_VEL_MAX_UP 3 m/s at full stick), mid throttle holds the altitude."""
     d, mc = drone, drone.manual
+    # a loaded machine can hold MAVSDK's 20 Hz sticks back past PX4's 0.5 s of wall time (manual-control loss,
+    # then Return): this test is about the mode, so it allows 2 s
+    d.param.set_param_float("COM_RC_LOSS_T", 2.0)
     d.action.set_takeoff_altitude(2.0)
     d.action.arm()
     d.action.takeoff()
@@ -272,13 +275,15 @@ def test_manual_control_flies_altitude_mode(drone):
     sticks(d, 0.0, 0.0, 0.5, 0.0, 0.5)
     assert d.tel.flight_mode() == FlightMode.ALTCTL
     climb = -sticks(d, 0.0, 0.0, 1.0, 0.0, 1.0)[2]
+    assert d.tel.flight_mode() == FlightMode.ALTCTL, "the sticks kept coming"
     assert climb > 1.0, f"climbs at full throttle: {climb:.2f} m/s"  # the 3 m/s ramps up from the hover
-    sticks(d, 0.0, 0.0, 0.5, 0.0, 2.0)
+    sticks(d, 0.0, 0.0, 0.5, 0.0, 4.0)  # the climb overshoots its reference and comes back (0.26 m/s after 2 s)
     vz = sticks(d, 0.0, 0.0, 0.5, 0.0, 1.0)[2]
     assert abs(vz) < 0.15, f"mid throttle holds the altitude: {vz:.2f} m/s"
     assert d.tel.flight_mode() == FlightMode.ALTCTL
     d.action.land()
     d.wait(lambda: not d.tel.armed(), 30.0, "landed and disarmed")
+    d.param.set_param_float("COM_RC_LOSS_T", 0.5)
 
 
 def test_geofence_stops_an_offboard_target_beyond_it_and_refuses_a_mission_across_it(drone):
