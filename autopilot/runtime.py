@@ -431,6 +431,9 @@ def detect_failures(v: Vehicle, t_s: float, meas, cmd) -> None:
         v._rpm_reports = hil.rpm_reports
         for motor in v.detector.update_motors(t_s, hil.rotor_rpm, cmd, c.armed, v.flight.prm):
             c.say(M.MAV_SEVERITY_CRITICAL, f"Motor failure detected: motor {motor}")
+    # GPS (position) loss: 5 s of simulated time without a 3-D fix, or without a position fusion on the EKF
+    est = v.estimator
+    v.flight.position_update(t_s, v.detector.position.update(t_s, hil.latest_gps, est.ekf if est.enabled else None))
     # the flight's live parameter dict, not the ParamStore: no method call per look-up on the control path
     act = v.detector.update(t_s, None if meas is None else meas.euler_rad, c.armed, c.armed_at_s, v.flight.prm)
     if act is Action.NONE:

@@ -12,7 +12,7 @@ at ``--speed 2``: the trigger's delay takes from the timeout to the timeout + :d
 and at most 2 × that window in simulated time (less when the machine cannot keep the pace; the pacer may catch up
 within it, so 2 × the wall delay itself is no bound); ``fast`` rows (battery, geofence: simulated-time triggers)
 fly at ``--speed 0``; so do the simulator's loss (SIGSTOP/SIGCONT by its pid), an injected motor failure
-(terminated by the failure detector) and the GPS loss (a strict xfail until the runtime feeds the position check).
+(terminated by the failure detector) and the GPS loss (position lost 5 s of simulated time after the last fix).
 Tiny batteries (BAT1_CAPACITY 100 mAh, BAT_I_IDLE 10 A once airborne) and short
 timeouts keep the whole file in about a minute (docs/failsafes.md, "how to test it yourself").
 """
@@ -271,8 +271,6 @@ def sim_paused(p: Pilot) -> None:
 
 
 FD_TERMINATE = {"SYS_FAILURE_EN": 1, "FD_FAIL_R": 15.0, "FD_FAIL_P": 15.0, "CBRK_FLIGHTTERM": 0}
-GPS_PENDING = ("issue 11: the runtime does not yet call Flight.position_update (one line in "
-               "autopilot/runtime.detect_failures, see docs/failsafes.md#position-loss)")
 TINY = {"BAT1_CAPACITY": 100.0, "BAT_LOW_THR": 0.5, "BAT_CRIT_THR": 0.3, "BAT_EMERGEN_THR": 0.2}
 
 
@@ -331,7 +329,7 @@ ROWS = [
         cleanup=inject(101, 0)),
     # GPS off (position lost after 5 s of simulated time) in Hold: descend, land, disarm
     Row("gps-loss-hold", "fast", {"SYS_FAILURE_EN": 1}, inject(4, 1, 0), LAND, "Position lost: descending",
-        "landed", cleanup=inject(4, 0, 0), detect_s=10.0, xfail=GPS_PENDING),
+        "landed", cleanup=inject(4, 0, 0), detect_s=10.0),
 ]
 
 
