@@ -12,12 +12,12 @@ SHORT_S = 50.0  # the first leg and the first corner of case 2 (x forward 20 m, 
 
 # Measured (seed 3, 50 s, the rotor observer starting at hover as the autopilot's airborne takeover does):
 # RMS / max position error / RMS attitude error = adaptive 0.0174 m / 0.127 m / 2.59°, nonadaptive 0.0448 m /
-# 0.141 m / 1.52°, pid 0.0209 m / 0.142 m / 2.11°, se3 0.0350 m / 0.145 m / 2.25°. The max is in the first 2 s:
-# P_d starts at 0.5 m/s from a vehicle at rest. Bounds are 1.5x those.
+# 0.141 m / 1.52°, pid 0.0209 m / 0.142 m / 2.11°, se3 (CMA-tuned) 0.0252 m / 0.131 m / 2.38°. The max is in the
+# first 2 s: P_d starts at 0.5 m/s from a vehicle at rest. Bounds are 1.5x those.
 @pytest.mark.parametrize(
     ("kind", "rms_max_m", "max_max_m", "att_max_deg"),
     [("adaptive", 0.026, 0.19, 3.9), ("nonadaptive", 0.067, 0.21, 2.3), ("pid", 0.031, 0.21, 3.2),
-     ("se3", 0.053, 0.22, 3.4)],
+     ("se3", 0.038, 0.20, 3.6)],
 )
 def test_default_presets_track_case2_within_bounds(kind, rms_max_m, max_max_m, att_max_deg):
     r = run_case("case2", kind, "default", "paper", duration_s=SHORT_S, seed=3)

@@ -110,7 +110,10 @@ def plant_deriv(x, volts):
 
 def fly(overrides, p0, psi0, t_end, dt=0.004):
     """Hover at the origin (ψ_d = 0) from position p0 / yaw psi0 at rest; returns (t, positions, yaws)."""
-    c = make_controller("se3", "default", overrides=overrides, dt_s=dt)
+    from autopilot.control import gains
+
+    # the gain table's values under the overrides: the oracle must not move with the shipped (tuned) preset
+    c = make_controller("se3", "default", overrides=gains.defaults() | overrides, dt_s=dt)
     x = np.zeros(22)
     x[0:3] = p0
     x[6:15] = zyx([0.0, 0.0, psi0]).ravel()
