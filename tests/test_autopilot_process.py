@@ -209,7 +209,7 @@ def test_mode_changes_set_mode_and_do_set_mode(gcs):
     ack = gcs.call(M.MAV_CMD_DO_SET_MODE, 29, 4, 3)  # pymavlink px4_map flags
     assert ack.result == M.MAV_RESULT_ACCEPTED and gcs.wait_mode(HOLD, 3.0) is not None
     gcs.statustexts.clear()
-    assert gcs.call(M.MAV_CMD_DO_SET_MODE, 1, 3, 0).result == M.MAV_RESULT_DENIED  # POSCTL: not implemented
+    assert gcs.call(M.MAV_CMD_DO_SET_MODE, 1, 3, 0).result == M.MAV_RESULT_DENIED  # POSCTL: no MANUAL_CONTROL input
     assert gcs.call(M.MAV_CMD_DO_SET_MODE, 0, 4, 3).result == M.MAV_RESULT_DENIED  # no custom-mode bit
     assert gcs.call(M.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == M.MAV_RESULT_DENIED  # MISSION without a mission
     gcs.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MISSION)

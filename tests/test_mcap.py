@@ -28,6 +28,7 @@ import pytest
 import zenoh
 from conftest import stop_process
 from mcap.reader import make_reader
+from test_fuzz_recorder import _Session  # a zenoh.Session stand-in: samples arrive through Recorder.offer
 from test_report import flight_records, write_recording
 
 from gcs_scripts import report as rp
@@ -41,21 +42,6 @@ from quadsil_common.zenoh_config import client_config_json5, endpoint, free_loca
 REPO = Path(__file__).resolve().parents[1]
 SQUARE = dict(case="case2", size_m=2.0, altitude_m=2.0, speed_m_s=1.0)  # as tests/test_telemetry_sil.py
 FLUSH_S = 0.5  # McapRecordingWriter.flush_every_s: what a SIGKILL may cost at most (+ the writer's 0.2 s wake)
-
-
-class _Sub:
-    def undeclare(self) -> None:
-        pass
-
-
-class _Session:
-    """What Recorder.start() needs of a zenoh.Session; samples arrive through Recorder.offer instead."""
-
-    def declare_subscriber(self, *a, **k):
-        return _Sub()
-
-    def liveliness(self):
-        return self
 
 
 def _validators(reader_schemas) -> dict[int, jsonschema.Draft202012Validator]:
