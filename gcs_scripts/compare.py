@@ -2,7 +2,7 @@
 
     quadsil compare [--connect URL | --instance N --speed K --seed S --scenario NAME]
                     [--case case1|case2] [--size M] [--altitude M] [--leg-speed M/S] [--mission FILE]
-                    [--controllers adaptive nonadaptive pid] [--out DIR] [--timeout S]
+                    [--controllers adaptive nonadaptive pid se3] [--out DIR] [--timeout S]
 
 The SIL twin of the offline table of ``quadsil paper``: the vehicle is the real pair of processes (simulator +
 autopilot over MAVLink), the controller is switched between flights by PARAM_SET CTRL_TYPE (on the ground,
@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     mission.add_argument("--leg-speed", type=float, default=0.5, help="leg speed, m/s (default 0.5)")
     mission.add_argument("--mission", default=None, metavar="FILE", help="a .plan / WPL file instead")
     p.add_argument("--controllers", nargs="+", choices=list(CONTROLLERS), default=list(CONTROLLERS),
-                   help="controllers to fly, in order (default: all three)")
+                   help="controllers to fly, in order (default: all of them)")
     p.add_argument("--out", type=Path, default=Path("out/compare"),
                    help="directory for the table, the tlogs and the figures (default out/compare)")
     p.add_argument("--timeout", type=float, default=600.0, help="wall seconds per flight (default 600)")

@@ -1,7 +1,7 @@
 """`quadsil fly`: fly the paper's rectangular mission (or a mission file) on a running vehicle and report.
 
     quadsil fly [--connect URL] [--case case1|case2] [--size M] [--altitude M] [--speed M/S]
-                [--mission FILE] [--controller adaptive|nonadaptive|pid] [--tlog PATH] [--timeout S]
+                [--mission FILE] [--controller adaptive|nonadaptive|pid|se3] [--tlog PATH] [--timeout S]
                 [--plot DIR]
 
 ``--connect`` is a pymavlink URL. The default ``udpin:127.0.0.1:14540`` listens where vehicle 0 sends its
@@ -503,7 +503,7 @@ def save_figures(flights: Sequence[FlightResult], out_dir: Path, tag: str) -> li
     runs = [(f.controller, *aligned(f)) for f in flights]
     case = flights[0].case
     fig, ax = F.path_3d(runs[0][3], [(p, kind) for kind, _t, p, _p_d in runs], f"SIL {case}: 3D trajectory")
-    _equal_axes(ax, np.vstack([p_d for *_, p_d in runs]))
+    F.equal_axes(ax, np.vstack([p_d for *_, p_d in runs]))
     paths.append(F.save_figure(fig, out_dir / f"sil_{tag}_3d.png"))
 
     xlabel = "t since the first corner [s]"
@@ -521,14 +521,6 @@ def save_figures(flights: Sequence[FlightResult], out_dir: Path, tag: str) -> li
         fig = F.error_panels(att, F.ATT_AXES, "deg", f"SIL {case}: attitude tracking error over the legs", xlabel)
         paths.append(F.save_figure(fig, out_dir / f"sil_{tag}_att_err.png"))
     return paths
-
-
-def _equal_axes(ax, points: np.ndarray) -> None:
-    """Same scale on the three axes around ``points`` (else centimetre noise fills a metre-wide plot)."""
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    half = max(float(np.max(hi - lo)) / 2.0, 0.5) * 1.1
-    for centre, setter in zip((lo + hi) / 2.0, (ax.set_xlim, ax.set_ylim, ax.set_zlim), strict=True):
-        setter(centre - half, centre + half)
 
 
 # --- command line -------------------------------------------------------------------------------------------

@@ -15,8 +15,8 @@ import numpy as np  # noqa: E402
 
 from quadsil_common.metrics import wrap_pi  # noqa: E402
 
-COLORS = {"adaptive": "tab:blue", "nonadaptive": "tab:orange", "pid": "tab:green"}
-LABELS = {"adaptive": "adaptive (paper)", "nonadaptive": "non-adaptive", "pid": "PID"}
+COLORS = {"adaptive": "tab:blue", "nonadaptive": "tab:orange", "pid": "tab:green", "se3": "tab:red"}
+LABELS = {"adaptive": "adaptive (paper)", "nonadaptive": "non-adaptive", "pid": "PID", "se3": "SE(3) geometric"}
 # The paper's figure numbers: case 1 = Figs. 5-9, case 2 = Figs. 10-14.
 FIG_BASE = {"case1": 5, "case2": 10}
 
@@ -39,20 +39,34 @@ def save_figure(fig, path: Path) -> Path:
     return path
 
 
+def equal_axes(ax, points: np.ndarray) -> None:
+    """Same scale on the three axes of a 3D ``ax`` around ``points`` (N, 3).
+
+    Else matplotlib stretches each axis to its data: centimetres of east error fill as much width as 20 m north."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    half = max(float(np.max(hi - lo)) / 2.0, 0.5) * 1.1
+    for centre, setter in zip((lo + hi) / 2.0, (ax.set_xlim, ax.set_ylim, ax.set_zlim), strict=True):
+        setter(centre - half, centre + half)
+    ax.set_box_aspect((1.0, 1.0, 1.0))  # equal limits only look equal in a cubic box (the default is 4:4:3)
+
+
 def path_3d(ref_up: np.ndarray, flown: list[tuple[np.ndarray, str]], title: str):
     """The 3D path figure (the paper's Figs. 5 / 10): the reference dashed, one line per (points, kind); z up.
 
+    The axes share one scale around the reference (a diverged run is cut at the box rather than shrink the rest).
     Returns (figure, axes)."""
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
     ax.plot(ref_up[:, 0], ref_up[:, 1], ref_up[:, 2], "k--", lw=1.2, label="reference $P_d$")
     for p, kind in flown:
-        ax.plot(p[:, 0], p[:, 1], p[:, 2], color=COLORS.get(kind), lw=1.0, label=LABELS.get(kind, kind))
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], color=COLORS.get(kind), lw=1.0, label=LABELS.get(kind, kind),
+                axlim_clip=True)  # a diverged run is cut at the box, not drawn across the figure
     ax.set_xlabel("x north [m]")
     ax.set_ylabel("y east [m]")
     ax.set_zlabel("z up [m]")
     ax.set_title(title)
     ax.legend(loc="upper left", fontsize=8)
+    equal_axes(ax, ref_up)
     return fig, ax
 
 
