@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.control.gains import KINDS
+
 REPO = Path(__file__).resolve().parents[1]
 PY = sys.executable
 INSTANCE = 7
@@ -144,7 +146,9 @@ def fly_once(controller: str, ekf: int, seed: int, scenario: str, work: Path, ti
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--controllers", nargs="+", default=["adaptive", "nonadaptive", "pid"])
+    # se3 only on request: each kind is two SIL flights (~3 min each on a free machine)
+    ap.add_argument("--controllers", nargs="+", default=["adaptive", "nonadaptive", "pid"],
+                    choices=KINDS, help="kinds to fly (default adaptive nonadaptive pid; add se3 by name)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--scenario", default="ground", help="simulator scenario with a ground to take off from")
     ap.add_argument("--timeout", type=float, default=900.0, help="wall seconds per flight")
