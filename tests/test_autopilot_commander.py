@@ -6,8 +6,9 @@ import pytest
 
 from autopilot import params as P
 from autopilot.battery import BatteryModel
-from autopilot.commander import Commander, Failsafe, Mode, Snapshot, px4_custom_mode
+from autopilot.commander import Commander, Failsafe, Mode, Snapshot, geofence_breach, px4_custom_mode
 from autopilot.control.nominal import NominalModel
+from autopilot.geofence import Violation
 from quadsil_common.mav import mavlink
 
 M = mavlink
@@ -348,3 +349,92 @@ def test_failsafe_action_waits_com_fail_act_t_in_hold_and_a_mode_switch_cancels_
     assert c2.request_mode(Mode.LAND, 3.0).ok
     c2.update(8.0, 0.004, hover, [0.5] * 4)
     assert c2.mode is Mode.LAND and c2.delayed is None, "the user's switch cancelled the Return"
+
+
+# --- the words and boundaries a GCS sees (found by `make mutation`: each of these survived a mutant) -----------
+
+
+def texts(c: Commander) -> list[str]:
+    return [t for _, t in c.drain_outbox()]
+
+
+def test_refusals_name_their_reason(prm):
+    """Each refusal's reason is the ACK's STATUSTEXT (docs/mavlink.md): the words, not only the result."""
+    c = Commander(prm)  # no state yet: no home
+    assert c.request_mode(None) == (M.MAV_RESULT_UNSUPPORTED, "unknown mode")
+    assert c.request_mode(Mode.RTL) == (M.MAV_RESULT_DENIED, "no home position")
+    assert "Mode change denied: no home position" in texts(c)
+    assert c.request_mode(Mode.RTL, quiet=True).reason == "no home position" and texts(c) == []
+    c = _flying(prm)
+    assert c.disarm(2.0) == (M.MAV_RESULT_DENIED, "not landed")
+    assert "Disarming denied: not landed" in texts(c) and c.armed
+
+
+def test_prearm_names_the_missing_input_of_the_mode(prm):
+    """A stick stream lost in Position mode is 'no manual control input', an offboard stream 'no offboard
+    setpoint' (PX4's arming check words)."""
+    c = ready(prm)
+    c.manual_fresh = True
+    assert c.request_mode(Mode.POSCTL).ok
+    c.manual_fresh = False
+    assert c.prearm_failures()[-1] == "no manual control input"
+    assert c.arm(1.0) == (M.MAV_RESULT_DENIED, "no manual control input")
+    c.offboard_fresh = True
+    assert c.request_mode(Mode.OFFBOARD).ok
+    c.offboard_fresh = False
+    assert c.prearm_failures()[-1] == "no offboard setpoint"
+
+
+def test_gcs_loss_is_declared_after_com_dl_loss_t_not_at_it():
+    """PX4: the link is lost once no heartbeat came for longer than COM_DL_LOSS_T (a heartbeat exactly that old
+    still counts)."""
+    store = P.ParamStore(P.default_table())
+    store.set("NAV_DLL_ACT", P.DLL_ACT_HOLD, P.INT32)
+    c = _flying(store.values)
+    loss = store["COM_DL_LOSS_T"]
+    c.on_gcs_heartbeat(100.0)
+    c.check_datalink(100.0 + loss, 2.0)
+    assert Failsafe.GCS_LOST not in c.failsafes
+    c.check_datalink(100.0 + loss + 1e-3, 2.0)
+    assert Failsafe.GCS_LOST in c.failsafes
+
+
+def test_gcs_loss_disarm_action_disarms_in_the_air_and_says_why():
+    store = P.ParamStore(P.default_table())
+    store.set("NAV_DLL_ACT", P.DLL_ACT_DISARM, P.INT32)
+    c = _flying(store.values)
+    c.on_gcs_heartbeat(100.0)
+    c.check_datalink(100.0 + store["COM_DL_LOSS_T"] + 0.1, 2.0)
+    assert not c.armed
+    assert texts(c)[-2:] == ["Failsafe: GCS link lost", "Disarmed (GCS link lost)"]
+
+
+def test_battery_failsafes_are_latched_by_level():
+    """Each threshold is crossed once: its failsafe stays in the set (SYS_STATUS, pre-arm) and is not re-announced."""
+    store = P.ParamStore(P.default_table())
+    store.set("COM_LOW_BAT_ACT", P.LOW_BAT_WARN, P.INT32)
+    c = _flying(store.values)
+    cap = store["BAT1_CAPACITY"]
+    c.battery.state.consumed_mah = cap * (1 - store["BAT_CRIT_THR"]) + 1
+    c.update(2.0, 0.004, ground(z=-5.0), [0.5] * 4)
+    assert {Failsafe.BATTERY_LOW, Failsafe.BATTERY_CRITICAL} <= c.failsafes
+    assert Failsafe.BATTERY_EMERGENCY not in c.failsafes
+    assert sum(t.startswith("Critical battery") for t in texts(c)) == 1
+    c.update(3.0, 0.004, ground(z=-5.0), [0.5] * 4)
+    assert not any(t.startswith("Critical battery") for t in texts(c))
+
+
+@pytest.mark.parametrize("act, mode, text", [
+    (P.GF_ACT_LAND, Mode.LAND, "Geofence breached: landing"),
+    (P.GF_ACT_RETURN, Mode.RTL, "Geofence breached: returning"),
+    (P.GF_ACT_HOLD, Mode.HOLD, "Geofence breached: holding"),
+])
+def test_geofence_action_texts(act, mode, text):
+    store = P.ParamStore(P.default_table())
+    store.set("GF_ACTION", act, P.INT32)
+    c = _flying(store.values)
+    c.mission_available = True
+    assert c.request_mode(Mode.MISSION).ok
+    texts(c)
+    geofence_breach(c, 2.0, Violation(max_dist=True))
+    assert c.mode is mode and text in texts(c) and Failsafe.GEOFENCE in c.failsafes
