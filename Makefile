@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: setup demo test test-fast coverage bench lint paper clean
+.PHONY: setup demo test test-fast coverage mutation bench lint paper clean
 
 setup: $(STAMP)
 
@@ -19,13 +19,15 @@ demo: $(STAMP)
 	$(BIN)/quadsil demo
 
 # jit_warm: compile the numba kernels once (a fresh clone's first processes would otherwise compile at start-up)
+# on every core (pytest-xdist): a test module stays on one worker, so module-scoped vehicles are shared
+TEST_WORKERS ?= auto
 test: $(STAMP)
 	$(BIN)/python -m quadsil.jit_warm
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 # the in-process tests only (no simulator/autopilot/router processes: the `slow` marker), for a quick edit loop
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m "not slow"
 
 # line and branch coverage per package, the processes the tests start included (pyproject's [tool.coverage])
 coverage: $(STAMP)
@@ -34,6 +36,10 @@ coverage: $(STAMP)
 	$(BIN)/python -m coverage run -m pytest -q $(PYTEST_ARGS)
 	$(BIN)/python -m coverage combine -q
 	$(BIN)/python -m benchmarks.coverage_report
+
+# the pure cores' mutation score (mutmut, pyproject's [tool.mutmut]) on a seeded sample of mutants per module
+mutation: $(STAMP)
+	$(BIN)/python -m benchmarks.mutation $(MUTATION_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/python -m quadsil.jit_warm
@@ -46,4 +52,4 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) build *.egg-info out
+	rm -rf $(VENV) build *.egg-info out mutants
