@@ -31,12 +31,15 @@ from mcap.reader import make_reader
 from test_fuzz_recorder import _Session  # a zenoh.Session stand-in: samples arrive through Recorder.offer
 from test_report import flight_records, write_recording
 
+from autopilot.control import Reference, make_controller, measurement
+from autopilot.control.gains import KINDS
 from gcs_scripts import report as rp
 from gcs_scripts.fly_rectangle import fly
 from gcs_scripts.recording import MCAP_FILE, META_NAME, McapRecordingWriter, read_mcap
 from gcs_scripts.report_data import load_recording
 from gcs_scripts.telemetry import Recorder
 from quadsil_common import schemas
+from quadsil_common.telemetry import encode_record
 from quadsil_common.zenoh_config import client_config_json5, endpoint, free_local_port, router_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -312,3 +315,21 @@ def test_a_killed_recorder_leaves_what_it_had_flushed(recorded):
         lines.append(str(e))
     assert lines[0].startswith("note: recording.mcap: not closed by its recorder")  # said first
     assert np.isfinite(cut.samples["quadsil/1/state"][-1][1]["t_s"])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_controller_kinds_control_record_is_valid(kind):
+    """The control record as the autopilot publishes it (autopilot/telemetry_out.publish_step: the fixed fields,
+    then the controller's internals(), encoded by quadsil_common.telemetry) validates for every kind, so a SIL
+    flight with CTRL_TYPE of any kind records valid samples (the se3 kind once lacked its e_R and enum entry)."""
+    c = make_controller(kind)
+    meas = measurement([0.0, 0.0, -5.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.3], [0.0, 0.0, 0.0])
+    ref = Reference(np.array([0.5, 0.0, -5.0]), 0.3)
+    c.reset(meas, ref)
+    c.step(meas, ref)
+    rec = {"t_s": 0.004, "mode": "Hold", "armed": True, "p_ned_m": meas.p_ned_m, "v_ned_m_s": meas.v_ned_m_s,
+           "euler_rad": meas.euler_rad, "omega_frd_rad_s": meas.omega_frd_rad_s, "p_ref_ned_m": ref.p_ned_m,
+           "psi_ref_rad": 0.3, "motor_cmd": [0.5] * 4, "controller": kind, **c.internals(), "state_source": "truth"}
+    doc = json.loads(encode_record(rec, (0, 0)))
+    errors = [e.message for e in jsonschema.Draft202012Validator(schemas.schema("control")).iter_errors(doc)]
+    assert errors == []
