@@ -19,8 +19,10 @@ demo: $(STAMP)
 	$(BIN)/quadsil demo
 
 # jit_warm: compile the numba kernels once (a fresh clone's first processes would otherwise compile at start-up)
-# on every core (pytest-xdist): a test module stays on one worker, so module-scoped vehicles are shared
-TEST_WORKERS ?= auto
+# TEST_WORKERS=auto (or N) runs on several cores with pytest-xdist (a module stays on one worker, so its vehicles
+# are shared); 0, the default, runs in one process: on a 2-core machine two vehicles at once disturb the wall-clock
+# tests more than the parallelism saves (measured: 20 min with -n 2 against 15.5 serially, 3 timing failures)
+TEST_WORKERS ?= 0
 test: $(STAMP)
 	$(BIN)/python -m quadsil.jit_warm
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from autopilot.control.gains import KINDS
 from gcs_scripts import compare, fly_rectangle
 from gcs_scripts.gcs_client import GcsClient, GcsTimeout, load_tlog
 from quadsil_common.mav import mavlink
@@ -115,7 +116,7 @@ def test_compare_flies_every_controller_on_a_running_vehicle(vehicle_url, tmp_pa
     out = capsys.readouterr()
     assert rc == 0, out.err
     table = json.loads((tmp_path / "compare_case1.json").read_text())
-    assert [r["controller"] for r in table] == ["adaptive", "nonadaptive", "pid"]
+    assert [r["controller"] for r in table] == list(KINDS)  # every kind, se3 included, in CTRL_TYPE order
     for r in table:
         assert 0.0 < float(r["rms_pos_m"]) < 1.0, r
         assert Path(r["tlog"]).stat().st_size > 0

@@ -26,7 +26,7 @@ from conftest import LOCALHOST, stop_process
 from test_sil_equivalence import assert_same_flight, fly_sil
 from test_sim_support import FakeAutopilot, SimProcess
 from timing import describe as load_described
-from timing import wall_bound
+from timing import load_factor, wall_bound
 
 from quadsil_common.mav import mavlink, new_codec
 from quadsil_lab.closed_loop import run_case
@@ -69,10 +69,13 @@ def test_sil_hover_at_speed_one_keeps_wall_time(vehicle_factory, tmp_path):
     _, rec = fly_sil(vehicle_factory, tmp_path, "hover", 3.0, sim_args=("--batch-set", "--stats-json", str(stats)),
                      speed="1")
     st = json.loads(stats.read_text())
-    assert st["lockstep_steps"] == 750 and st["free_run_steps"] == 0 and st["pace_slips"] == 0
-    assert st["drift_max_s"] < 0.050, st
-    assert st["period_err_s"]["p50"] < 0.2e-3, st["period_err_s"]
-    assert st["real_time_factor"] == pytest.approx(1.0, abs=0.02)
+    assert st["lockstep_steps"] == 750 and st["free_run_steps"] == 0
+    # pacing on the wall clock, measured idle: no slip, drift < 50 ms, p50 period error < 0.2 ms, RTF 1 +- 0.02;
+    # a loaded machine stalls the processes, so slips are allowed there and the bounds widen (tests/timing.py)
+    assert st["pace_slips"] == 0 or load_factor() > 1.0, (st, load_described())
+    assert st["drift_max_s"] < wall_bound(0.050), (st, load_described())
+    assert st["period_err_s"]["p50"] < wall_bound(0.2e-3), (st["period_err_s"], load_described())
+    assert st["real_time_factor"] == pytest.approx(1.0, abs=wall_bound(0.02)), (st, load_described())
     p = rec["x"][:, 0:3]
     # measured offline (the same flight, asserted below): max |x,y| 0.0116 m (the paper's σ 0.1 N disturbances),
     # max |z| 0.0024 m (no start-up climb: the rotor observer starts at hover), |p| at the end 0.0084 m; 1.5x
