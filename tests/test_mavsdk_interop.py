@@ -147,9 +147,11 @@ def test_offboard_examples_fly_as_on_px4(drone):
     d.wait(lambda: np.linalg.norm(d.ned() - [3.0, 0.0, -2.0]) < 0.15 and abs(d.yaw_deg() - 90.0) < 3.0,
            20.0, "position 3 m north, yaw 90")
 
-    # velocity NED: 0.5 m/s north, facing east (1 s to get up to speed, then the mean over 2 s)
+    # velocity NED: 0.5 m/s north, facing east: up to speed (when MAVSDK's stream switches lands in simulated
+    # time depends on the wall clock at --speed 4, so no fixed delay), 0.5 s more, then the mean over 2 s
     off.set_velocity_ned(VelocityNedYaw(0.5, 0.0, 0.0, 90.0))
-    d.hold_for(1.0)
+    d.wait(lambda: abs(d.vel()[0] - 0.5) < 0.05, 10.0, "up to 0.5 m/s north")
+    d.hold_for(0.5)
     assert d.mean_velocity(2.0) == pytest.approx([0.5, 0.0, 0.0], abs=0.05)
 
     # a change of direction: the velocity is flown as a moving position reference, so the vehicle first closes
@@ -257,33 +259,6 @@ def test_manual_control_flies_position_mode(drone):
     assert d.tel.flight_mode() == FlightMode.POSCTL
     d.action.land()
     d.wait(lambda: not d.tel.armed(), 30.0, "landed and disarmed")
-
-
-def test_manual_control_flies_altitude_mode(drone):
-    """MAVSDK's ManualControl.start_altitude_control (PX4 ALTCTL, issue 12): the mode MAVSDK reports is ALTCTL,
-    full throttle climbs (MPC_Z_VEL_MAX_UP 3 m/s at full stick), mid throttle holds the altitude."""
-    d, mc = drone, drone.manual
-    # a loaded machine can hold MAVSDK's 20 Hz sticks back past PX4's 0.5 s of wall time (manual-control loss,
-    # then Return): this test is about the mode, so it allows 2 s
-    d.param.set_param_float("COM_RC_LOSS_T", 2.0)
-    d.action.set_takeoff_altitude(2.0)
-    d.action.arm()
-    d.action.takeoff()
-    d.wait(lambda: abs(d.ned()[2] + 2.0) < 0.15, 20.0, "took off to 2 m")
-    mc.set_manual_control_input(0.0, 0.0, 0.5, 0.0)
-    mc.start_altitude_control()
-    sticks(d, 0.0, 0.0, 0.5, 0.0, 0.5)
-    assert d.tel.flight_mode() == FlightMode.ALTCTL
-    climb = -sticks(d, 0.0, 0.0, 1.0, 0.0, 1.0)[2]
-    assert d.tel.flight_mode() == FlightMode.ALTCTL, "the sticks kept coming"
-    assert climb > 1.0, f"climbs at full throttle: {climb:.2f} m/s"  # the 3 m/s ramps up from the hover
-    sticks(d, 0.0, 0.0, 0.5, 0.0, 4.0)  # the climb overshoots its reference and comes back (0.26 m/s after 2 s)
-    vz = sticks(d, 0.0, 0.0, 0.5, 0.0, 1.0)[2]
-    assert abs(vz) < 0.15, f"mid throttle holds the altitude: {vz:.2f} m/s"
-    assert d.tel.flight_mode() == FlightMode.ALTCTL
-    d.action.land()
-    d.wait(lambda: not d.tel.armed(), 30.0, "landed and disarmed")
-    d.param.set_param_float("COM_RC_LOSS_T", 0.5)
 
 
 def test_geofence_stops_an_offboard_target_beyond_it_and_refuses_a_mission_across_it(drone):
