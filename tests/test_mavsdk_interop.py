@@ -91,11 +91,15 @@ class Drone:
         return self.t() - t0
 
     def mean_velocity(self, sim_s: float) -> np.ndarray:
-        """Displacement over ``sim_s`` simulated seconds divided by the time (the tracking noise, ~0.1 m/s
-        sample to sample with the paper's controller, averages out)."""
-        p0, t0 = self.ned(), self.t()
-        self.hold_for(sim_s)
-        return (self.ned() - p0) / (self.t() - t0)
+        """The mean of the reported velocities over ``sim_s`` simulated seconds (the tracking noise, ~0.1 m/s
+        sample to sample with the paper's controller, averages out). Not displacement over time: position and
+        time come from different messages (LOCAL_POSITION_NED, ATTITUDE) whose samples MAVSDK updates apart,
+        which made the mean 12 % short in some runs."""
+        t0, samples = self.t(), []
+        while self.t() - t0 < sim_s:
+            samples.append(self.vel())
+            time.sleep(0.01)
+        return np.mean(samples, axis=0)
 
 
 @pytest.fixture(scope="module")
