@@ -42,6 +42,6 @@ EXPOSE 14580/udp 18570/udp 7447/tcp
 HEALTHCHECK --interval=30s --timeout=10s --start-period=60s --retries=3 \
     CMD python /opt/quadsil/healthcheck.py --instance "$QUADSIL_INSTANCE" --timeout 5
 
-# --bind 0.0.0.0 inside the container's own network namespace: reachable only through the ports you publish
-# (publish them on 127.0.0.1 as above unless you mean to expose the vehicle).
-CMD ["quadsil", "up", "--speed", "1", "--bind", "0.0.0.0"]
+# Loopback by default, as everywhere: a GCS outside the container needs the opt-in flag, e.g.
+# `docker run -p 127.0.0.1:14580:14580/udp IMAGE quadsil up --speed 1 --bind 0.0.0.0` (as docker/compose.yaml does).
+CMD ["quadsil", "up", "--speed", "1"]

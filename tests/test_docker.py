@@ -78,7 +78,7 @@ def test_dockerfile_is_multi_stage_non_root_with_healthcheck_and_expose():
     exposed = re.search(r"(?m)^EXPOSE (.*)$", runtime).group(1).split()
     assert exposed == ["14580/udp", "18570/udp", "7447/tcp"]
     cmd = shlex.split(re.search(r'(?m)^CMD \["(.*)"\]$', runtime).group(1).replace('", "', " "))
-    assert cmd[:2] == ["quadsil", "up"]
+    assert cmd[:2] == ["quadsil", "up"] and "--bind" not in cmd  # a non-loopback bind is opt-in, never the default
     assert launcher.check_args(launcher.build_parser().parse_args(cmd[2:])) is None
     ignored = (DOCKER / "Dockerfile.dockerignore").read_text().split()
     assert {"tests", ".venv", ".git", "out"} <= set(ignored)
