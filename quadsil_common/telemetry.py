@@ -68,6 +68,8 @@ STREAM_QUEUE_SIZE = 4096
 RELIABLE_CACHE = RELIABLE_HOLD = 512
 EVENT_QUEUE_SIZE = RELIABLE_HOLD  # reliable records queued before the session has opened
 STREAM_CACHE = STREAM_HOLD = 2048
+# While stream records are held, every this-many-th one re-reads Zenoh's matching status (1 s at 50 Hz).
+MATCHING_RECHECK = 50
 HEARTBEAT_S = 0.5  # the AdvancedPublisher's heartbeat: a subscriber notices a lost last record within this
 
 
@@ -193,6 +195,7 @@ class TelemetryPublisher:
         self._last_values: dict[str, Any] = {}  # changed()
         self._held: dict[str, int] = {}  # topic -> records queued in a row while they cannot reach a subscriber
         self._matching: dict[str, bool] = {}  # stream topic -> a subscriber is reachable (Zenoh's matching status)
+        self._probes: dict[str, Any] = {}  # stream topic -> the plain publisher whose matching status that is
         self._last_error: str | None = None
         # SimpleQueue: put() is ~40 ns and never blocks; the bound is checked with qsize() (racy by a few).
         self._streams: queue.SimpleQueue = queue.SimpleQueue()
@@ -261,9 +264,26 @@ class TelemetryPublisher:
                 self._held[topic] = 0
             return
         held = self._held[topic] = self._held.get(topic, 0) + 1
+        if held % MATCHING_RECHECK == 0 and self._links and self._recheck_matching(topic):
+            self._held[topic] = 0  # a subscriber was reachable after all: these records were not held
+            return
         if held > limit:
             c[0] -= 1
             c[1] += 1
+
+    def _recheck_matching(self, topic: str) -> bool:
+        """Read the matching status itself, not the listener's last word: once a flight in CI kept a stale
+        False for 40 s after a router restart while its records reached the subscriber (2068 counted as held, 20
+        as dropped, none missing). Only called while records are held, every MATCHING_RECHECK-th one."""
+        probe = self._probes.get(topic)
+        if probe is None:
+            return False
+        try:
+            matching = probe.matching_status.matching
+        except Exception:  # noqa: BLE001 - closing: the probe is undeclared; keep holding
+            return False
+        self._matching[topic] = matching
+        return matching
 
     def changed(self, topic: str, value: Any) -> bool:
         """True when `value` differs from the one last given for `topic` (and remembers it): a record that
@@ -438,6 +458,7 @@ class TelemetryPublisher:
         matching = self._matching
         self._declared += [probe, probe.declare_matching_listener(lambda st: matching.__setitem__(topic, st.matching))]
         self._matching[topic] = probe.matching_status.matching
+        self._probes[topic] = probe
         return pub
 
     def _declare_publisher(self, topic: str):

@@ -470,3 +470,28 @@ def test_records_carry_tx_seq_and_stream_records_without_subscriber_are_counted_
         pub.close()
         if col:
             col.close()
+
+
+def test_a_stale_matching_status_is_reread_while_records_are_held(router):
+    """A listener's last word can go stale (once, in CI, False for 40 s after a router restart while every
+    record arrived: 20 counted as dropped, none missing). While records are held the publisher re-reads the
+    status itself, so a reachable subscriber gets STREAM_HOLD + 100 records with none counted as dropped."""
+    pub = TelemetryPublisher(8, router.endpoint)
+    col = None
+    try:
+        col = Collector(port_of(router))
+        handshake(pub, col, 8)
+        assert wait_until(lambda: pub.publish("state", {"t_s": 0.0}) and col.records("quadsil/8/state"), 10)
+        pub._matching["state"] = False  # the listener's stale word (what the CI run showed)
+        n = STREAM_HOLD + 100
+        for i in range(n):
+            assert pub.publish("state", {"t_s": 1.0 + i})
+            if i % 256 == 0:
+                time.sleep(0.01)  # let the worker keep up: the queue bound is not what is tested
+        assert wait_until(lambda: sum(r["t_s"] >= 1.0 for r in col.records("quadsil/8/state")) == n, 20)
+        assert pub.stats()["topics"]["state"]["dropped"] == 0
+        assert pub._matching["state"] is True
+    finally:
+        pub.close()
+        if col:
+            col.close()
