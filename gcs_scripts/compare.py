@@ -2,14 +2,15 @@
 
     quadsil compare [--connect URL | --instance N --speed K --seed S --scenario NAME]
                     [--case case1|case2] [--size M] [--altitude M] [--leg-speed M/S] [--mission FILE]
-                    [--controllers adaptive nonadaptive pid se3] [--out DIR] [--timeout S]
+                    [--controllers adaptive nonadaptive pid se3] [--out DIR] [--timeout S] [-v | -q]
 
 The SIL twin of the offline table of ``quadsil paper``: the vehicle is the real pair of processes (simulator +
 autopilot over MAVLink), the controller is switched between flights by PARAM_SET CTRL_TYPE (on the ground,
 disarmed; the echo is checked), and each flight is :func:`gcs_scripts.fly_rectangle.fly` — upload, arm, fly,
 land, record. Printed: one row per controller (case, controller, rms/max position error, rms attitude error,
-energy); written into ``--out``: the table (``compare_<case>.json``), one .tlog per flight and the figures (3D
-path and position errors of all controllers overlaid).
+energy; with ``-q`` only the table and the files written); written into ``--out``: the table
+(``compare_<case>.json``), one .tlog per flight and the figures (3D path and position errors of all controllers
+overlaid).
 
 With ``--connect URL`` it flies a vehicle that is already running (``quadsil up``). Without it, the caller must
 pass ``start_vehicle``: ``quadsil compare`` (:mod:`quadsil.compare`) starts its own vehicle on free loopback ports
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 import time
@@ -30,6 +32,9 @@ from pathlib import Path
 
 from gcs_scripts.fly_rectangle import CASES, CONTROLLERS, FlightResult, fly, save_figures
 from gcs_scripts.gcs_client import GcsError
+from quadsil.cli_logging import add_verbosity, setup_logging
+
+log = logging.getLogger(__name__)
 
 HEADER = ("case", "controller", "rms_pos_m", "max_pos_m", "rms_att_deg", "energy_kJ", "legs_s")
 
@@ -81,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="directory for the table, the tlogs and the figures (default out/compare)")
     p.add_argument("--timeout", type=float, default=600.0, help="wall seconds per flight (default 600)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    add_verbosity(p)
     return p
 
 
@@ -91,7 +97,9 @@ def main(argv: list[str] | None = None, start_vehicle: Callable | None = None) -
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if args.connect is None and start_vehicle is None:
         parser.error("--connect URL is needed here (`quadsil compare` starts a vehicle of its own)")
-    say = lambda s: print(s, flush=True)  # noqa: E731
+    setup_logging(args, "quadsil compare")
+    say = log.info  # progress: hidden by -q
+    result = lambda s: print(s, flush=True)  # noqa: E731 — the comparison itself, always printed
     wall0 = time.monotonic()
     args.out.mkdir(parents=True, exist_ok=True)
     results: list[FlightResult] = []
@@ -111,33 +119,34 @@ def main(argv: list[str] | None = None, start_vehicle: Callable | None = None) -
                 results.append(fly(
                     url, case=args.case, size_m=args.size, altitude_m=args.altitude,
                     speed_m_s=args.leg_speed, mission_path=args.mission, controller=controller,
-                    tlog_path=args.out / f"compare_{tag}_{controller}.tlog", timeout_s=args.timeout, out=say))
+                    tlog_path=args.out / f"compare_{tag}_{controller}.tlog", timeout_s=args.timeout, out=say,
+                    warn=log.warning))
         except GcsError as e:
-            print(f"quadsil compare: FAILED: {e}", file=sys.stderr, flush=True)
+            log.error("FAILED: %s", e)
             return 1
         except KeyboardInterrupt:
-            print("quadsil compare: interrupted", file=sys.stderr, flush=True)
+            log.error("interrupted")
             return 130
 
     rows = [row(f) for f in results]
     case = results[0].case
-    say(f"\nSIL comparison, {case}, over the rectangle's legs "
-        "(position: LOCAL_POSITION_NED vs POSITION_TARGET_LOCAL_NED):")
-    say(format_table(rows))
+    result(f"\nSIL comparison, {case}, over the rectangle's legs "
+           "(position: LOCAL_POSITION_NED vs POSITION_TARGET_LOCAL_NED):")
+    result(format_table(rows))
     if not any(f.attitude_available for f in results):
-        say("rms_att_deg n/a: the vehicle sends no ATTITUDE_TARGET")
+        result("rms_att_deg n/a: the vehicle sends no ATTITUDE_TARGET")
     else:
-        say("attitude: ATTITUDE vs ATTITUDE_TARGET (Θ_d), paired by time_boot_ms")
+        result("attitude: ATTITUDE vs ATTITUDE_TARGET (Θ_d), paired by time_boot_ms")
     table_path = args.out / f"compare_{case}.json"
     table_path.write_text(json.dumps(
         [dict(zip(HEADER, r, strict=True)) | {"tlog": str(f.tlog_path), "metrics": f.metrics.as_dict()}
          for r, f in zip(rows, results, strict=True)], indent=2, default=str))
-    say(f"table: {table_path}")
+    result(f"table: {table_path}")
     for f in results:
-        say(f"tlog ({f.controller}): {f.tlog_path}")
+        result(f"tlog ({f.controller}): {f.tlog_path}")
     if not args.no_figures:
         for path in save_figures(results, args.out, f"{case}_compare"):
-            say(f"figure: {path}")
+            result(f"figure: {path}")
     say(f"offline counterpart: quadsil paper --cases {case}")
     say(f"done in {time.monotonic() - wall0:.0f} s")
     return 0

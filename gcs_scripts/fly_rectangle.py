@@ -2,7 +2,7 @@
 
     quadsil fly [--connect URL] [--case case1|case2] [--size M] [--altitude M] [--speed M/S]
                 [--mission FILE] [--controller adaptive|nonadaptive|pid|se3] [--tlog PATH] [--timeout S]
-                [--plot DIR]
+                [--plot DIR] [-v | -q]
 
 ``--connect`` is a pymavlink URL. The default ``udpin:127.0.0.1:14540`` listens where vehicle 0 sends its
 API link (PX4 SITL's offboard port, 14540+N for instance N); ``udpout:127.0.0.1:14580`` talks to the API port
@@ -39,6 +39,7 @@ corner:
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import sys
 import time
@@ -60,11 +61,13 @@ from gcs_scripts.gcs_client import (
     MissionRejected,
     enum_name,
 )
+from quadsil.cli_logging import add_verbosity, setup_logging
 from quadsil_common.geo import Origin
 from quadsil_common.mav import mavlink
 from quadsil_common.metrics import TrackingMetrics, euler_from_quaternion, tracking_metrics, wrap_pi
 
 M = mavlink
+log = logging.getLogger(__name__)
 DEFAULT_CONNECT = "udpin:127.0.0.1:14540"
 CONTROLLERS = {kind: i for i, kind in enumerate(KINDS)}  # kind -> its CTRL_TYPE value
 CONTROLLER_NAMES = {v: k for k, v in CONTROLLERS.items()}
@@ -264,9 +267,16 @@ def fly(
     target_system: int | None = None,
     connect_timeout_s: float = 30.0,
     out: Callable[[str], None] = print,
+    product: Callable[[str], None] | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> FlightResult:
-    """Fly one mission to landing and return its metrics; raises :class:`GcsError` (with the reason)."""
+    """Fly one mission to landing and return its metrics; raises :class:`GcsError` (with the reason).
+
+    ``out`` gets the progress lines; ``product`` the metrics and the files written (default: ``out``); ``warn``
+    what makes the metrics incomplete (default: ``out`` with a ``warning:`` prefix)."""
     say = out
+    result_line = product or out
+    warning = warn or (lambda s: out(f"warning: {s}"))
     wall0 = time.monotonic()
 
     # 0. the mission file, before anything touches the vehicle
@@ -321,7 +331,7 @@ def fly(
                        M.MAVLINK_MSG_ID_ATTITUDE):
             gcs.set_message_interval(msg_id, TELEMETRY_HZ)
         if gcs.set_message_interval(M.MAVLINK_MSG_ID_ATTITUDE_TARGET, TELEMETRY_HZ) != M.MAV_RESULT_ACCEPTED:
-            say("note: the vehicle does not stream ATTITUDE_TARGET: attitude error will be unavailable")
+            warning("the vehicle does not stream ATTITUDE_TARGET: attitude error will be unavailable")
 
         # 4. upload
         if file_items is not None:
@@ -357,24 +367,24 @@ def fly(
     # 7. metrics over the rectangle's legs
     missing = [i for i in range(len(items)) if i not in record.reached]
     if missing:
-        say(f"warning: no MISSION_ITEM_REACHED for item(s) {', '.join(str(i + 1) for i in missing)}")
+        warning(f"no MISSION_ITEM_REACHED for item(s) {', '.join(str(i + 1) for i in missing)}")
     window = legs_window(items, record.reached)
     if window is None:
         if not record.position:
             raise FlightError("no position recorded")
         window = (int(record.position[0][0]), int(record.position[-1][0]))
-        say("metrics over the whole flight (the mission has no waypoint legs)")
+        warning("metrics over the whole flight (the mission has no waypoint legs)")
     metrics, att_ok, energy_ok = compute_metrics(record, window)
     result = FlightResult(metrics, controller, case, window, record, items, att_ok, energy_ok, tlog, messages,
                           time.monotonic() - wall0)
-    say(f"tracking over the legs, t = {window[0] / 1e3:.1f} .. {window[1] / 1e3:.1f} s "
-        f"({(window[1] - window[0]) / 1e3:.1f} s of vehicle time), controller {controller}:")
+    result_line(f"tracking over the legs, t = {window[0] / 1e3:.1f} .. {window[1] / 1e3:.1f} s "
+                f"({(window[1] - window[0]) / 1e3:.1f} s of vehicle time), controller {controller}:")
     for line in format_metrics(metrics):
-        say(line)
-    say(f"tlog: {tlog} ({messages} messages)")
+        result_line(line)
+    result_line(f"tlog: {tlog} ({messages} messages)")
     if plot_dir is not None:
         for path in save_figures([result], Path(plot_dir), f"{case}_{controller}"):
-            say(f"figure: {path}")
+            result_line(f"figure: {path}")
     return result
 
 
@@ -554,25 +564,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=600.0,
                    help="wall seconds for the whole flight (default 600)")
     p.add_argument("--plot", default=None, metavar="DIR", help="write figures (3D path, errors) into DIR")
+    add_verbosity(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    setup_logging(args, "quadsil fly")
     if args.size <= 0 or args.altitude <= 0 or (args.speed is not None and args.speed <= 0):
-        print("quadsil fly: --size, --altitude and --speed must be > 0", file=sys.stderr)
+        log.error("--size, --altitude and --speed must be > 0")
         return 2
     speed = args.speed if args.speed is not None or args.mission is not None else 0.5
     try:
         fly(args.connect, case=args.case, size_m=args.size, altitude_m=args.altitude, speed_m_s=speed,
             mission_path=args.mission, controller=args.controller, tlog_path=args.tlog,
             timeout_s=args.timeout, plot_dir=args.plot, target_system=args.sysid,
-            out=lambda s: print(s, flush=True))
+            out=log.info, product=lambda s: print(s, flush=True), warn=log.warning)
     except GcsError as e:
-        print(f"quadsil fly: FAILED: {e}", file=sys.stderr, flush=True)
+        log.error("FAILED: %s", e)
         return 1
     except KeyboardInterrupt:
-        print("quadsil fly: interrupted (the vehicle keeps flying its mission)", file=sys.stderr, flush=True)
+        log.error("interrupted (the vehicle keeps flying its mission)")
         return 130
     return 0
 

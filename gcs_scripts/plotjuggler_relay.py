@@ -3,7 +3,7 @@
 PlotJuggler has no Zenoh streamer. Start PlotJuggler, Streaming: "UDP Server", port 9870, message protocol
 JSON, tick "use field as timestamp if available" with field `timestamp`; then
 
-    python -m gcs_scripts.plotjuggler_relay [--connect tcp/127.0.0.1:7447] [--udp 127.0.0.1:9870]
+    python -m gcs_scripts.plotjuggler_relay [--connect tcp/127.0.0.1:7447] [--udp 127.0.0.1:9870] [-v | -q]
 
 Each sample becomes one datagram: a flat JSON object `{"timestamp": t_s, "quadsil/1/control/z1/0": ..., ...}`
 (simulated seconds as the time axis; lists expanded by index, nested objects by name; strings and bools
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import queue
 import signal
 import socket
@@ -25,6 +26,7 @@ from typing import Any
 
 import zenoh
 
+from quadsil.cli_logging import add_verbosity, setup_logging
 from quadsil_common.ports import LOCALHOST
 from quadsil_common.telemetry import KEY_PREFIX
 from quadsil_common.zenoh_config import UnsafeZenohConfig, config_from_args
@@ -85,22 +87,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--key", default=f"{KEY_PREFIX}/**", help="key expression to relay (default quadsil/**)")
     ap.add_argument("--time-field", default="t_s", help="record field used as PlotJuggler's time axis")
     ap.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    add_verbosity(ap)
     args = ap.parse_args(argv)
+    setup_logging(args, "plotjuggler relay")
+    log = logging.getLogger(__name__)
 
     try:
         target = parse_udp(args.udp)
         conf = config_from_args(args.connect, args.config)
     except (ValueError, UnsafeZenohConfig) as e:
-        print(f"plotjuggler relay: {e}", file=sys.stderr)
+        log.error("%s", e)
         return 2
     if not args.config:
         conf.insert_json5("connect/timeout_ms", "5000")  # fail with a reason rather than wait forever
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as e:
-        print(
-            f"plotjuggler relay: cannot reach a Zenoh router ({e}); is `quadsil up` running?", file=sys.stderr
-        )
+        log.error("cannot reach a Zenoh router (%s); is `quadsil up` running?", e)
         return 1
 
     q: queue.SimpleQueue = queue.SimpleQueue()
@@ -113,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
             sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)
         }
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    print(f"plotjuggler relay: {args.key} -> udp://{target[0]}:{target[1]} (Ctrl-C to stop)", flush=True)
+    log.info("plotjuggler relay: %s -> udp://%s:%d (Ctrl-C to stop)", args.key, *target)
     t0 = next_report = time.monotonic()
     sent = skipped = 0
     try:
@@ -138,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             except OSError:
                 skipped += 1  # e.g. a datagram too large; keep relaying the rest
             if time.monotonic() >= next_report:
-                print(f"plotjuggler relay: {sent} datagrams sent, {skipped} skipped", flush=True)
+                log.info("plotjuggler relay: %d datagrams sent, %d skipped", sent, skipped)
                 next_report += 5.0
     finally:
         for sig, handler in old_handlers.items():

@@ -1,6 +1,6 @@
 """`quadsil report`: the metrics table and the paper's figures from a telemetry recording (docs/telemetry.md).
 
-    quadsil report RECORDING_DIR [--sysid N] [--out DIR] [--case case1|case2] [--no-figures]
+    quadsil report RECORDING_DIR [--sysid N] [--out DIR] [--case case1|case2] [--no-figures] [-v | -q]
 
 RECORDING_DIR is what `quadsil telemetry --record DIR` (or `gcs_scripts.telemetry.Recorder`) wrote, in MCAP
 or JSON Lines (or one `.mcap` file); what could not be read (a recorder killed mid-file) is said first. Every
@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import logging
 import math
 import sys
 import warnings
@@ -56,6 +57,7 @@ from gcs_scripts.report_data import (
     load_recording,
     tracking_metrics,
 )
+from quadsil.cli_logging import add_verbosity, setup_logging
 from quadsil_common.metrics import TrackingMetrics, euler_from_quaternion
 
 REQUIRED_FIELDS = {"control": ("t_s",), "state": ("t_s", "p_ned_m")}  # per topic
@@ -481,9 +483,13 @@ def report(
     case: str | None = None,
     figures: bool = True,
     out: Callable[[str], None] = print,
+    product: Callable[[str], None] | None = None,
 ) -> Report:
     """Load `directory`, score every flight (of `sysid`), print the table, write it and the figures to
-    `out_dir` (default `directory/report`). Raises `ReportError` when there is nothing to report."""
+    `out_dir` (default `directory/report`). Raises `ReportError` when there is nothing to report.
+
+    `out` gets the progress lines; `product` (default `out`) the notes, the table and the files written."""
+    result = product or out
     d = Path(directory)
     if not d.exists():
         raise ReportError(f"no recording directory {d}")
@@ -498,7 +504,7 @@ def report(
     except OSError as e:
         raise ReportError(f"cannot read {d}: {e.strerror or e}") from None
     for n in rec.notes:  # before anything else: the table below covers only what could be read
-        out(f"note: {n}")
+        result(f"note: {n}")
     vehicles = [s for s in rec.sysids if s.isdigit()]
     if not vehicles:
         why = "; ".join(rec.notes) or "no <sysid>/<topic>.jsonl files, no recording.mcap"
@@ -527,19 +533,19 @@ def report(
         raise ReportError(f"no flight of sysid {sysid} could be scored in {d}: " + "; ".join(notes))
 
     for n in notes:
-        out(n)
+        result(n)
     out(f"report of {d}: {len(flights)} flight(s)")
     for f in flights:
         out(f"  {f.name}: {f.controller}, {f.case}, legs = {f.legs}")
     table = format_table(table_rows(flights))
-    out(table)
+    result(table)
     missing = []
     if all(not math.isfinite(f.metrics.energy_j) for f in flights):
         missing.append("energy: the motors records carry no power_w")
     if all(not math.isfinite(f.metrics.rms_torque_nm) for f in flights):
         missing.append("torque: the control records carry no torque_nm")
     for m in missing:
-        out(f"n/a = unavailable ({m})")
+        result(f"n/a = unavailable ({m})")
 
     target = Path(out_dir) if out_dir is not None else (d if d.is_dir() else d.with_suffix("")) / "report"
     target.mkdir(parents=True, exist_ok=True)
@@ -549,10 +555,10 @@ def report(
     if figures:
         paths, fig_notes = draw_figures(flights, target)
         for n in fig_notes:
-            out(n)
+            result(n)
         notes += fig_notes
-        out(f"{len(paths)} figures written to {target}/")
-    out(f"table: {target / 'metrics.csv'}")
+        result(f"{len(paths)} figures written to {target}/")
+    result(f"table: {target / 'metrics.csv'}")
     return Report(d, flights, paths, table, [f"note: {n}" for n in rec.notes] + notes)
 
 
@@ -578,11 +584,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="the paper case for the figures' numbers (default: inferred, a vertical square is case2)",
     )
     p.add_argument("--no-figures", action="store_true", help="the table only")
+    add_verbosity(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    setup_logging(args, "quadsil report")
+    log = logging.getLogger(__name__)
     try:
         report(
             args.recording,
@@ -590,10 +599,11 @@ def main(argv: list[str] | None = None) -> int:
             args.out,
             args.case,
             figures=not args.no_figures,
-            out=lambda s: print(s, flush=True),
+            out=log.info,
+            product=lambda s: print(s, flush=True),
         )
     except ReportError as e:
-        print(f"quadsil report: {e}", file=sys.stderr, flush=True)
+        log.error("%s", e)
         return 1
     return 0
 

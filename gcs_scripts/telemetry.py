@@ -7,6 +7,7 @@
     quadsil telemetry --get status                      # ask every vehicle's `status` queryable once
     quadsil telemetry --bench                           # caller-side cost of TelemetryPublisher.publish()
 
+`-q` keeps the summary lines, the totals and errors (stderr) only; `-v` adds debug lines.
 `--connect tcp/127.0.0.1:PORT` picks the router (default the local one on 7447); `--config FILE` a JSON5
 client config for a fleet. Every sample is handed from the Zenoh callback to a queue and processed on our own
 thread, so a slow disk or terminal never stalls Zenoh and nothing is lost at the default rates.
@@ -18,6 +19,7 @@ import argparse
 import contextlib
 import errno
 import json
+import logging
 import math
 import os
 import queue
@@ -37,6 +39,7 @@ import zenoh.ext
 
 from gcs_scripts.recording import MCAP_FILE, McapRecordingWriter
 from gcs_scripts.telemetry_gaps import SequenceTracker, tx_of
+from quadsil.cli_logging import add_verbosity, setup_logging
 from quadsil_common.files import write_atomically
 from quadsil_common.telemetry import KEY_PREFIX, SCHEMA_VERSION, TelemetryPublisher, encode_record
 from quadsil_common.zenoh_config import (
@@ -49,6 +52,7 @@ from quadsil_common.zenoh_config import (
     router_config,
 )
 
+log = logging.getLogger(__name__)
 ALL_KEYS = f"{KEY_PREFIX}/**"
 ALIVE_KEYS = f"{KEY_PREFIX}/*/alive/*"  # quadsil/<sysid>/alive/<process>
 META_FILE = "meta.json"
@@ -602,14 +606,18 @@ def bench_publish(n: int = 2500, rate_hz: float = 250.0) -> dict[str, float]:
         router.close()
 
 
-def _run_live(args, session: zenoh.Session, out: Callable[[str], None]) -> int:
+def _run_live(args, session: zenoh.Session, out: Callable[[str], None],
+              say: Callable[[str], None] | None = None) -> int:
+    """The live summary (``out``: summary lines and totals; ``say``: progress, default ``out``); errors on the
+    ``gcs_scripts.telemetry`` logger (stderr)."""
+    say = say or out
     try:
         recorder = (
             Recorder(args.record, session=session, existing="refuse", format=args.format).start()
             if args.record else None
         )
     except OSError as e:
-        out(f"telemetry: cannot record into {args.record}: {e.strerror or e}")
+        log.error("cannot record into %s: %s", args.record, e.strerror or e)
         return 2
     bridge = None
     if args.foxglove is not None:
@@ -618,11 +626,11 @@ def _run_live(args, session: zenoh.Session, out: Callable[[str], None]) -> int:
         try:
             bridge = FoxgloveBridge(session, args.foxglove).start()
         except (RuntimeError, OSError, ValueError) as e:  # the port is taken, or no port
-            out(f"telemetry: cannot serve Foxglove on 127.0.0.1:{args.foxglove}: {e}")
+            log.error("cannot serve Foxglove on 127.0.0.1:%s: %s", args.foxglove, e)
             if recorder:
                 recorder.stop()
             return 2
-        out(f"telemetry: Foxglove WebSocket on {bridge.url} (Foxglove: Open connection -> Foxglove WebSocket)")
+        say(f"telemetry: Foxglove WebSocket on {bridge.url} (Foxglove: Open connection -> Foxglove WebSocket)")
     monitor = Monitor(session)
     stop = threading.Event()
     old_handlers = {}
@@ -632,7 +640,7 @@ def _run_live(args, session: zenoh.Session, out: Callable[[str], None]) -> int:
         }
     t0 = time.monotonic()
     where = args.config or args.connect or DEFAULT_ENDPOINT
-    out(
+    say(
         f"telemetry: listening on {ALL_KEYS} via {where}"
         + (f", recording to {args.record}" if args.record else "")
     )
@@ -665,7 +673,7 @@ def _run_live(args, session: zenoh.Session, out: Callable[[str], None]) -> int:
     if recorder:
         out(f"telemetry: wrote {sum(counts.values())} samples to {args.record}")
         if any(recorder.problems.values()):
-            out(f"telemetry: not written: {recorder.problems}")
+            log.warning("not written: %s", recorder.problems)
     return 0
 
 
@@ -705,7 +713,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--bench", action="store_true", help="measure publish() cost on a private router, print, exit"
     )
+    add_verbosity(ap)
     args = ap.parse_args(argv)
+    setup_logging(args, "telemetry")
 
     if args.bench:
         r = bench_publish()
@@ -716,18 +726,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         conf = config_from_args(args.connect, args.config)
     except UnsafeZenohConfig as e:
-        print(f"telemetry: {e}", file=sys.stderr)
+        log.error("%s", e)
         return 2
     if not args.config:
         # Wait for the router a bounded time, so a wrong port ends with a reason instead of a silent hang.
         conf.insert_json5("connect/timeout_ms", "5000")
     else:
-        print(f"telemetry: connecting as {args.config} says ...", flush=True)
+        log.info("telemetry: connecting as %s says ...", args.config)
     conf.insert_json5("timestamping/enabled", "true")  # for the recovering subscriber, as the publishers'
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as e:
-        print(f"telemetry: cannot reach a Zenoh router ({e}); is `quadsil up` running?", file=sys.stderr)
+        log.error("cannot reach a Zenoh router (%s); is `quadsil up` running?", e)
         return 1
     try:
         if args.get:
@@ -735,9 +745,9 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in replies.items():
                 print(f"{k}: {json.dumps(v)}")
             if not replies:
-                print(f"telemetry: no vehicle answers {KEY_PREFIX}/*/{args.get}", file=sys.stderr)
+                log.error("no vehicle answers %s/*/%s", KEY_PREFIX, args.get)
             return 0 if replies else 1
-        return _run_live(args, session, lambda s: print(s, flush=True))
+        return _run_live(args, session, lambda s: print(s, flush=True), log.info)
     finally:
         session.close()
 

@@ -1,7 +1,7 @@
 """`make demo` / `quadsil demo`: the paper's case study 2 flown in software-in-the-loop, recorded and reported.
 
     quadsil demo [--controller adaptive|nonadaptive|pid] [--out DIR] [--size M] [--altitude M] [--speed M/S]
-                 [--zenoh-port PORT] [--no-zenoh] [--timeout S] [--offline]
+                 [--zenoh-port PORT] [--no-zenoh] [--timeout S] [--offline] [-v | -q]
 
 In about a minute (on a 2-core machine):
 
@@ -23,12 +23,15 @@ In about a minute (on a 2-core machine):
 router, recording and report. ``--offline`` runs the offline reproduction of both case studies instead
 (``quadsil paper``: every controller and preset in the in-process closed loop, the paper's table and figures).
 
+``-q`` prints only the metrics, the files written and errors; ``-v`` adds debug lines.
+
 Exit codes: 0 done; 1 the vehicle, the flight or the report failed (the reason on stderr); 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import shutil
 import sys
@@ -37,11 +40,13 @@ from pathlib import Path
 
 from gcs_scripts.fly_rectangle import CONTROLLERS, FlightResult, fly, format_metrics
 from gcs_scripts.gcs_client import GcsError
+from quadsil.cli_logging import add_verbosity, setup_logging, verbosity_args
 from quadsil.launcher import VehicleError, host_router, vehicle_processes
 from quadsil_common.ports import ZENOH_ROUTER_PORT
 
 CASE, SIZE_M, ALTITUDE_M, SPEED_M_S = "case2", 20.0, 10.0, 0.5  # Eq. (56)
 CLIENT_CONFIG = "zenoh-client.json5"  # written into --out: the simulator's and autopilot's router
+log = logging.getLogger(__name__)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -65,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=300.0, help="wall seconds for the flight (default 300)")
     p.add_argument("--offline", action="store_true",
                    help="run the offline reproduction of the case studies instead (= quadsil paper)")
+    add_verbosity(p)
     return p
 
 
@@ -88,7 +94,7 @@ def _start_recorder(router, directory: Path, say):
     try:
         rec = Recorder(directory, config=client_config([router.endpoint], open_timeout_ms=5000)).start()
     except (zenoh.ZError, UnsafeZenohConfig, OSError) as e:  # the flight goes on without a recording
-        say(f"cannot record the Zenoh telemetry ({type(e).__name__}: {e}): no report")
+        log.warning("cannot record the Zenoh telemetry (%s: %s): no report", type(e).__name__, e)
         return None
     say(f"recording every Zenoh topic (quadsil/**) into {directory}/")
     if router.reused:
@@ -108,12 +114,16 @@ def _vehicle_zenoh_args(router, out_dir: Path) -> tuple[tuple[str, ...], tuple[s
     return ("--zenoh", router.endpoint), ("--zenoh-config", str(conf))
 
 
-def _report(recording: Path, out_dir: Path, say) -> int:
-    """``quadsil report RECORDING --out DIR`` (its own output goes to stdout); its exit code."""
+def _report(recording: Path, out_dir: Path, say, args) -> int:
+    """``quadsil report RECORDING --out DIR`` (its own output goes to stdout) at the demo's verbosity; its exit
+    code."""
     from gcs_scripts import report
 
     say(f"report: quadsil report {recording} --out {out_dir}")
-    return report.main([str(recording), "--out", str(out_dir)])
+    try:
+        return report.main([str(recording), "--out", str(out_dir), *verbosity_args(args)])
+    finally:
+        setup_logging(args, "quadsil demo")  # report's main named its own lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,14 +131,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.offline:
         from quadsil_lab import paper
 
-        return paper.main([])
+        return paper.main(verbosity_args(args))
+    setup_logging(args, "quadsil demo")
     if min(args.size, args.altitude, args.speed) <= 0 or not all(
             math.isfinite(x) for x in (args.size, args.altitude, args.speed)):
         print("quadsil demo: --size, --altitude and --speed must be > 0", file=sys.stderr)
         return 2
 
-    def say(text: str) -> None:
-        print(f"[demo {time.monotonic() - wall0:5.1f} s] {text}", flush=True)
+    def say(text: str) -> None:  # progress: hidden by -q
+        log.info("[demo %5.1f s] %s", time.monotonic() - wall0, text)
 
     wall0 = time.monotonic()
     out: Path = args.out
@@ -150,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"autopilot pid {vehicle.autopilot.pid}; its GCS link also goes to udp 14550 (QGC)")
             result = fly(url, case=CASE, size_m=args.size, altitude_m=args.altitude, speed_m_s=args.speed,
                          controller=args.controller, tlog_path=out / f"demo_{tag}.tlog",
-                         plot_dir=fig_dir, timeout_s=args.timeout, out=say)
+                         plot_dir=fig_dir, timeout_s=args.timeout, out=say, warn=log.warning)
         say("vehicle stopped")
     except (GcsError, VehicleError) as e:
         print(f"quadsil demo: FAILED: {e}", file=sys.stderr, flush=True)
@@ -176,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
 
     report_rc = None
     if recorder is not None and counts:
-        report_rc = _report(recording, report_dir, say)
+        report_rc = _report(recording, report_dir, say, args)
         if report_rc != 0:
             print("quadsil demo: FAILED: the report of the recording failed (see above)", file=sys.stderr)
     elif recorder is not None:

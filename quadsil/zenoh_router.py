@@ -3,7 +3,7 @@
 `zenoh.open()` of a `mode: "router"` config is a full router (no REST or storage plugins). `quadsil up` hosts
 one on tcp/127.0.0.1:7447 with `start_router()`; vehicles and tools join it as clients. Standalone:
 
-    python -m quadsil.zenoh_router [--port 7447] [--connect tcp/127.0.0.1:7450 ...] [--config FILE]
+    python -m quadsil.zenoh_router [--port 7447] [--connect tcp/127.0.0.1:7450 ...] [--config FILE] [-v | -q]
 
 If the port is already taken by a Zenoh router (another `quadsil up`, a zenohd), that router is reused:
 clients only need *a* router there. If something else holds the port, the error says so.
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import signal
 import sys
 import threading
@@ -20,6 +21,7 @@ from collections.abc import Iterable
 
 import zenoh
 
+from quadsil.cli_logging import add_verbosity, setup_logging
 from quadsil_common.ports import ZENOH_ROUTER_PORT
 from quadsil_common.zenoh_config import (
     UnsafeZenohConfig,
@@ -122,27 +124,30 @@ def main(argv: list[str] | None = None) -> int:
         "--config", help="a router JSON5 config file instead (any endpoints, multicast must be off)"
     )
     ap.add_argument("--no-reuse", action="store_true", help="fail if a router already listens on the port")
+    add_verbosity(ap)
     args = ap.parse_args(argv)
+    setup_logging(args, "zenoh router")
+    log = logging.getLogger(__name__)
 
     try:
         router = start_router(args.port, args.connect, config_file=args.config, reuse=not args.no_reuse)
     except (RouterError, UnsafeZenohConfig) as e:
-        print(f"zenoh router: {e}", file=sys.stderr)
+        log.error("%s", e)
         return 2
     if router.reused:
-        print(f"zenoh router: one already listens on {router.endpoint}; nothing to do", flush=True)
+        log.info("zenoh router: one already listens on %s; nothing to do", router.endpoint)
         return 0
 
     stop = threading.Event()
     old_handlers = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
 
-    def on_transport(ev) -> None:  # Zenoh thread: print only
+    def on_transport(ev) -> None:  # Zenoh thread: log only
         t = ev.transport
         verb = "joined" if ev.kind == zenoh.SampleKind.PUT else "left"
-        print(f"zenoh router: {t.whatami} {t.zid} {verb}", flush=True)
+        log.info("zenoh router: %s %s %s", t.whatami, t.zid, verb)
 
     listener = router.session.info.declare_transport_events_listener(on_transport)
-    print(f"zenoh router {router.zid} listening on {router.endpoint} (Ctrl-C to stop)", flush=True)
+    log.info("zenoh router %s listening on %s (Ctrl-C to stop)", router.zid, router.endpoint)
     try:
         while not stop.wait(0.5):  # a timed wait, so the signal handler always gets to run
             pass
@@ -151,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(sig, handler)
         listener.undeclare()
         router.close()
-        print("zenoh router: stopped", flush=True)
+        log.info("zenoh router: stopped")
     return 0
 
 
