@@ -189,13 +189,21 @@ class Pilot:
         g = self.g
         g.mav.mission_count_send(self.v.sysid, 1, len(items), mission_type)
         deadline = time.monotonic() + 10.0
+        sent: set[int] = set()
         while time.monotonic() < deadline:
-            m = g.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout_s=1.0)
+            m = g.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout_s=1.0,
+                       cond=lambda m: m.mission_type == mission_type)
             if m is None:
                 continue
             if m.get_type() == "MISSION_ACK":
+                # The ACK of this upload comes after its last item. An earlier one can still be on its way: the
+                # vehicle re-requests an item after 0.25 s of wall time, so on a loaded machine it gets one
+                # twice and ACKs the repeat (CI: that ACK ended the next upload before it sent its item).
+                if len(sent) < len(items):
+                    continue
                 assert m.type == M.MAV_MISSION_ACCEPTED
                 return
+            sent.add(m.seq)
             g.mav.mission_item_int_send(self.v.sysid, 1, **items[m.seq], mission_type=mission_type)
         raise AssertionError("upload did not finish")
 
@@ -468,7 +476,7 @@ class TestSimulatedTimeTriggers:
         assert p.until(lambda: p.heard("Mission start denied: mission leaves the geofence", mark), 3.0), p.said()
         assert p.call(M.MAV_CMD_DO_SET_MODE, 1, 4, 4) == M.MAV_RESULT_DENIED and p.mode != Mode.MISSION.custom_mode
         p.upload([circle(25.0)])
-        assert p.call(M.MAV_CMD_DO_SET_MODE, 1, 4, 4) == M.MAV_RESULT_ACCEPTED, "inside the 25 m circle"
+        assert p.call(M.MAV_CMD_DO_SET_MODE, 1, 4, 4) == M.MAV_RESULT_ACCEPTED, ("inside the 25 m circle", p.said())
         assert p.call(M.MAV_CMD_DO_SET_MODE, 1, 4, 3) == M.MAV_RESULT_ACCEPTED  # back to Hold, on the ground
         p.g.mav.mission_clear_all_send(p.v.sysid, 1, M.MAV_MISSION_TYPE_ALL)
         assert p.g.wait("MISSION_ACK", timeout_s=3.0) is not None

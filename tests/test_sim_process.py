@@ -152,7 +152,9 @@ def test_stale_and_garbage_datagrams_are_ignored(start_sim, fake):
     sim.proc.send_signal(signal.SIGINT)
     assert sim.wait_exit() == 0
     counts = summary_counts(sim.wait_for_line(SUMMARY))
-    assert counts["stale"] == 2
+    # our stale and future answers; a loaded machine may also make the simulator resend a set the fake already
+    # took, and the fake answers the copy too (stale 3 with one resend, seen in CI): at most one each
+    assert 2 <= counts["stale"] <= 2 + counts["resends"], counts
     assert counts["bad packets"] >= 3
 
 
