@@ -153,7 +153,7 @@ def test_stale_and_garbage_datagrams_are_ignored(start_sim, fake):
     assert sim.wait_exit() == 0
     counts = summary_counts(sim.wait_for_line(SUMMARY))
     # our stale and future answers; a loaded machine may also make the simulator resend a set the fake already
-    # took, and the fake answers the copy too (stale 3 with one resend, seen in CI): at most one each
+    # took, and the fake answers the copy too (CI once counted stale 3): at most one per resend
     assert 2 <= counts["stale"] <= 2 + counts["resends"], counts
     assert counts["bad packets"] >= 3
 
