@@ -34,7 +34,7 @@ from gcs_scripts.fly_rectangle import CASES, CONTROLLERS, FlightResult, fly, sav
 from gcs_scripts.gcs_client import GcsError
 from quadsil.cli_logging import add_verbosity, setup_logging
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("gcs_scripts.compare")  # not __name__: "__main__" when run with -m
 
 HEADER = ("case", "controller", "rms_pos_m", "max_pos_m", "rms_att_deg", "energy_kJ", "legs_s")
 

@@ -67,7 +67,7 @@ from quadsil_common.mav import mavlink
 from quadsil_common.metrics import TrackingMetrics, euler_from_quaternion, tracking_metrics, wrap_pi
 
 M = mavlink
-log = logging.getLogger(__name__)
+log = logging.getLogger("gcs_scripts.fly_rectangle")  # not __name__: "__main__" when run with -m
 DEFAULT_CONNECT = "udpin:127.0.0.1:14540"
 CONTROLLERS = {kind: i for i, kind in enumerate(KINDS)}  # kind -> its CTRL_TYPE value
 CONTROLLER_NAMES = {v: k for k, v in CONTROLLERS.items()}

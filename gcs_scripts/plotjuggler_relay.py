@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     add_verbosity(ap)
     args = ap.parse_args(argv)
     setup_logging(args, "plotjuggler relay")
-    log = logging.getLogger(__name__)
+    log = logging.getLogger("gcs_scripts.plotjuggler_relay")  # not __name__: run with -m, that is "__main__"
 
     try:
         target = parse_udp(args.udp)

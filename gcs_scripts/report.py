@@ -591,7 +591,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     setup_logging(args, "quadsil report")
-    log = logging.getLogger(__name__)
+    log = logging.getLogger("gcs_scripts.report")  # not __name__: "__main__" when run with -m
     try:
         report(
             args.recording,

@@ -52,7 +52,7 @@ from quadsil_common.zenoh_config import (
     router_config,
 )
 
-log = logging.getLogger(__name__)
+log = logging.getLogger("gcs_scripts.telemetry")  # not __name__: "__main__" when run with -m
 ALL_KEYS = f"{KEY_PREFIX}/**"
 ALIVE_KEYS = f"{KEY_PREFIX}/*/alive/*"  # quadsil/<sysid>/alive/<process>
 META_FILE = "meta.json"

@@ -46,7 +46,7 @@ from quadsil_common.ports import ZENOH_ROUTER_PORT
 
 CASE, SIZE_M, ALTITUDE_M, SPEED_M_S = "case2", 20.0, 10.0, 0.5  # Eq. (56)
 CLIENT_CONFIG = "zenoh-client.json5"  # written into --out: the simulator's and autopilot's router
-log = logging.getLogger(__name__)
+log = logging.getLogger("quadsil.demo")  # not __name__: "__main__" when run with -m
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     add_verbosity(ap)
     args = ap.parse_args(argv)
     setup_logging(args, "zenoh router")
-    log = logging.getLogger(__name__)
+    log = logging.getLogger("quadsil.zenoh_router")  # not __name__: run with -m, that is "__main__"
 
     try:
         router = start_router(args.port, args.connect, config_file=args.config, reuse=not args.no_reuse)
