@@ -152,9 +152,10 @@ def test_stale_and_garbage_datagrams_are_ignored(start_sim, fake):
     sim.proc.send_signal(signal.SIGINT)
     assert sim.wait_exit() == 0
     counts = summary_counts(sim.wait_for_line(SUMMARY))
-    # our stale and future answers; a loaded machine may also make the simulator resend a set the fake already
-    # took, and the fake answers the copy too (CI once counted stale 3): at most one per resend
-    assert 2 <= counts["stale"] <= 2 + counts["resends"], counts
+    # our stale and future answers, plus at most one per set the fake may have answered late: one the simulator
+    # sent twice (a resend), or one it had passed while free-running before lockstep (CI: stale 3 after 1
+    # free-run step, 0 resends)
+    assert 2 <= counts["stale"] <= 2 + counts["resends"] + counts["free-run steps"], counts
     assert counts["bad packets"] >= 3
 
 
