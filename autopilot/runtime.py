@@ -359,6 +359,12 @@ class Vehicle:
                 hil.receive()
             frame = hil.poll()  # also when nothing arrived: an overdue ODOMETRY is answered stale
             tm.lap(_RECEIVE)
+            gcs_first = frame is not None and len(ready) > (hil_fd in ready)
+            if gcs_first:
+                # GCS input that came with this set (or before it) acts at this step, not at whichever comes
+                # next: what a test sent while the simulator held acts at the held step (docs/testing.md#holds)
+                self._receive_links(link_fds, ready, t0)
+                tm.lap(_LINKS)
             if frame is not None:
                 self.control_step(frame, t0)
                 totals[phases.WAIT] += waited  # the wait that ended with a control step (not the idle ones)
@@ -367,10 +373,8 @@ class Vehicle:
             if queue:
                 self.out.flush(hil_waiting)
                 tm.lap(_STREAMS)
-            for link, fd in link_fds:
-                if fd in ready:  # a datagram arriving meanwhile wakes the next select at once
-                    for msg, addr in link.receive():
-                        self.router.dispatch(msg, link, addr, t0)
+            if not gcs_first:
+                self._receive_links(link_fds, ready, t0)  # a datagram arriving meanwhile wakes the next select
             tm.lap(_LINKS)
             self.service(self.clock())
             if self.restart:
@@ -378,6 +382,12 @@ class Vehicle:
             tm.lap(_SERVICE)
             self._busy_s += self.clock() - t0
         return 0
+
+    def _receive_links(self, link_fds, ready, t0: float) -> None:
+        for link, fd in link_fds:
+            if fd in ready:
+                for msg, addr in link.receive():
+                    self.router.dispatch(msg, link, addr, t0)
 
     def _do_restart(self) -> None:
         what, self.restart = self.restart, None

@@ -13,6 +13,9 @@ default 0 = as fast as the lockstep allows), ``--quadsil-seed`` (default 0), ``-
 Per test: ``@pytest.mark.quadsil(seed=3, ...)`` or
 ``@pytest.mark.parametrize("quadsil_vehicle", [{"seed": 1}, {"seed": 2}], indirect=True)``.
 
+``hold_at_s=T`` starts the vehicle held at T s of simulated time; ``vehicle.run_until(T2)`` runs it on to the
+next hold, and what the test sent meanwhile acts at the held step (docs/testing.md#holds).
+
 Under pytest-xdist each worker ``gwK`` takes instances ``K*10 .. K*10+9`` (sysid 1+N); every port is a free
 loopback port, and a start that loses a port race is retried. A failing test's report carries the last lines of
 each process's output. docs/testing.md has the example and what makes two runs the same flight.
@@ -29,6 +32,7 @@ import pytest
 
 from quadsil.launcher import MAX_INSTANCE, VehicleError, VehicleProcesses, free_udp_port
 from quadsil_common import ports
+from simulator.hold import HoldClient
 
 SPEED_ENV = ports.SPEED_ENV  # PX4 SITL's name for the simulation speed factor (docs/testing.md)
 INSTANCES_PER_WORKER = 10
@@ -50,6 +54,7 @@ class VehicleOptions:
     sim_args: tuple[str, ...] = ()
     autopilot_args: tuple[str, ...] = ()
     start_timeout_s: float = 60.0
+    hold_at_s: float | None = None  # hold simulated time there after the start; run on with run_until()
 
     def merged(self, overrides: dict) -> VehicleOptions:
         names = {f.name for f in fields(self)}
@@ -63,6 +68,8 @@ class VehicleOptions:
         opts = replace(self, **out)
         if not (opts.speed >= 0 and opts.speed != float("inf")):
             raise pytest.UsageError(f"quadsil: speed must be a finite number >= 0, got {opts.speed!r}")
+        if opts.hold_at_s is not None and not (0 < opts.hold_at_s < float("inf")):
+            raise pytest.UsageError(f"quadsil: hold_at_s must be a number of seconds > 0, got {opts.hold_at_s!r}")
         if opts.home is not None:
             try:
                 ports.parse_home(opts.home)
@@ -83,10 +90,24 @@ class SilVehicle:
     api_port: int
     hil_port: int
     processes: VehicleProcesses = field(repr=False)
+    control_port: int | None = None  # the simulator's control port, with hold_at_s (docs/testing.md#holds)
+    _hold: HoldClient | None = field(default=None, repr=False)
 
     @property
     def sysid(self) -> int:
         return ports.system_id(self.instance)
+
+    def run_until(self, t_s: float | None, timeout_s: float = 120.0) -> float:
+        """Run simulated time on to the first control step at or after ``t_s`` and hold there; the held time.
+        What the test sends meanwhile acts at that step in every run (``None``: run on without a hold)."""
+        if self.control_port is None:
+            raise VehicleError("run_until needs a vehicle started with hold_at_s (docs/testing.md#holds)")
+        if self._hold is None:
+            self._hold = HoldClient(self.control_port)
+        try:
+            return self._hold.run_until(t_s, timeout_s)["t_s"]
+        except (TimeoutError, RuntimeError) as e:
+            raise VehicleError(str(e)) from None
 
     def logs(self, lines: int = LOG_LINES) -> dict[str, str]:
         """The last ``lines`` of each process's output, by ``"sim"`` / ``"autopilot"``."""
@@ -94,6 +115,9 @@ class SilVehicle:
 
     def stop(self) -> dict[str, int | None]:
         """Stop both processes by pid (idempotent); their exit codes."""
+        if self._hold is not None:
+            self._hold.close()
+            self._hold = None
         return self.processes.stop()
 
 
@@ -121,13 +145,18 @@ def _build(opts: VehicleOptions, instance: int) -> SilVehicle:
         ap += ["--controller", opts.controller]
     # --hold-start: lockstep from exactly t = 0; no Zenoh telemetry unless the user's sim_args ask (they come last).
     sim = ["--telemetry-rate", "0", "--hold-start", *opts.sim_args]
+    control_port = None
+    if opts.hold_at_s is not None:
+        control_port = free_udp_port()
+        sim += ["--control-port", str(control_port), "--hold-at", repr(opts.hold_at_s)]
     procs = VehicleProcesses(
         instance, seed=opts.seed, scenario=opts.scenario, speed=opts.speed, hil_port=free_udp_port(),
         sim_args=sim, autopilot_args=ap + list(opts.autopilot_args), echo=None, home=opts.home,
         start_timeout_s=opts.start_timeout_s, lockstep_timeout_s=opts.start_timeout_s,
     )
     return SilVehicle(instance, opts, f"udpin:{ports.LOCALHOST}:{gcs_remote}",
-                      f"udpin://{ports.LOCALHOST}:{api_remote}", gcs_remote, api_remote, procs.hil_port, procs)
+                      f"udpin://{ports.LOCALHOST}:{api_remote}", gcs_remote, api_remote, procs.hil_port, procs,
+                      control_port)
 
 
 def start_vehicles(opts: VehicleOptions, n: int = 1, started: list | None = None) -> list[SilVehicle]:
@@ -149,6 +178,8 @@ def start_vehicles(opts: VehicleOptions, n: int = 1, started: list | None = None
         out.append(v)
     for v in out:  # the simulators and autopilots of all n start at once; then each must reach lockstep
         v.processes.wait_lockstep()
+        if opts.hold_at_s is not None:
+            v.run_until(opts.hold_at_s, opts.start_timeout_s)  # returns once held there
     return out
 
 

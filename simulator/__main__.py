@@ -47,6 +47,13 @@ def _non_negative(text: str) -> float:
     return v
 
 
+def _port(text: str) -> int:
+    v = int(text)
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"a UDP port is 0..65535, got {v}")
+    return v
+
+
 def _version() -> str:
     """The quadsil distribution's version (pyproject.toml's, the one source), "0+unknown" if not installed."""
     from importlib.metadata import PackageNotFoundError, version
@@ -122,6 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hold t=0 and re-send the first HIL set until the autopilot's first answer "
                         "(lockstep from exactly t=0) instead of free-running with motors off until then; "
                         "implies --wait-for-autopilot")
+    p.add_argument("--control-port", type=_port, default=None, metavar="PORT",
+                   help="a UDP port on 127.0.0.1 that holds simulated time for a test: JSON requests "
+                        '{"run_until_s": T} (docs/testing.md#holds); 0 = any free port (printed)')
+    p.add_argument("--hold-at", type=_non_negative, default=None, metavar="T",
+                   help="with --control-port: hold at the first set with t >= T s until told to run on")
     p.add_argument("--stats-json", default=None, metavar="FILE",
                    help="write the run's counters, per-step timings and pacing figures as JSON at exit")
     p.add_argument("--record", default=None, metavar="FILE",
@@ -232,9 +244,26 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         print(f"quadsil-sim: {e.strerror} (another simulator for instance {args.instance}?)", file=sys.stderr)
         return 1
+    hold = None
+    if args.control_port is not None:
+        from simulator.hold import HoldControl
+
+        try:
+            hold = HoldControl(args.control_port, args.hold_at, config.period_usec)
+        except OSError as e:
+            sock.close()
+            print(f"quadsil-sim: cannot bind the control port udp {ports.LOCALHOST}:{args.control_port}: {e.strerror}",
+                  file=sys.stderr, flush=True)
+            return 1
+        print(f"quadsil-sim: control port udp {ports.LOCALHOST}:{hold.port}"
+              + ("" if args.hold_at is None else f", holding at t={args.hold_at:g} s"), flush=True)
+    elif args.hold_at is not None:
+        sock.close()
+        print("quadsil-sim: --hold-at needs --control-port (nothing could end the hold)", file=sys.stderr, flush=True)
+        return 2
     publish, close_telemetry = _telemetry(args, sysid)
     sim = HilSimulator(plant, SensorModel(sensor_rng(scenario.seed), origin=origin), sock, config, publish=publish,
-                       signing=signing)
+                       signing=signing, hold=hold)
 
     def on_signal(signum, _frame):
         sim.stop(signal.Signals(signum).name)
@@ -253,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
         status = sim.run()
     finally:
         sock.close()
+        if hold is not None:
+            hold.close()
         if signing is not None:
             signing.persist()  # at exit: a restart starts after every timestamp used
         close_telemetry()

@@ -42,6 +42,8 @@ from simulator.pacing import DriftMeter, Pacer
 from simulator.scenario import truth_of
 from simulator.sensors import SensorModel
 
+HOLD_POLL_STEPS = 64  # while running, the control port is read every this many steps (0.26 s at 250 Hz)
+HOLD_WAIT_S = 0.002  # a held loop's longest sleep on the HIL socket between looks at the control port
 SIM_COMPONENT_ID = mavlink.MAV_COMP_ID_IMU  # 200, not an autopilot (as PX4-SITL_gazebo's mavlink_interface)
 
 __all__ = [
@@ -123,8 +125,10 @@ class HilSimulator:
         clock: Callable[[], float] = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
         signing=None,
+        hold=None,
     ):
         self.plant = plant
+        self.hold = hold  # simulator.hold.HoldControl (--control-port), None = never held
         self.sensors = sensors
         self.cfg = config
         self.log = log or (lambda line: print(f"quadsil-sim: {line}", flush=True))
@@ -209,6 +213,7 @@ class HilSimulator:
         period_s = self.period_s
         lockstep_mode = Mode.LOCKSTEP
         deferred = None  # (truth_of arguments, command) of a step whose telemetry is still to publish
+        hold = self.hold
         while True:
             if ex.stop_reason is not None:
                 status = ExitStatus.STOPPED
@@ -216,6 +221,12 @@ class HilSimulator:
             if duration_usec is not None and plant.time_usec >= duration_usec:
                 status = ExitStatus.DURATION_REACHED
                 break
+            if hold is not None:
+                if ex.step % HOLD_POLL_STEPS == 0:
+                    hold.poll(plant.time_usec)  # a request while running (a hold is where a test acts)
+                if hold.due(plant.time_usec) and st.sets_sent:
+                    self._hold()
+                    continue  # a stop may have come meanwhile
             if link.commands:
                 self._answer_commands()
             c0 = clock()
@@ -270,6 +281,36 @@ class HilSimulator:
         if deferred is not None:
             tel.publish_truth(truth_of(*deferred[:5]), deferred[5], ex.mode.name.lower())
         return self._finish(status)
+
+    def _hold(self) -> None:
+        """Hold before the set of the current time until the control port moves the hold on (docs/testing.md#holds):
+        the last set, already answered, is re-sent every resend period so that the autopilot hears the simulator
+        (and answers it again, no control step); its forwarded commands are answered; the autopilot silent for
+        the lost timeout ends the hold (the next wait reports it lost)."""
+        hold, link, cfg, st, clock = self.hold, self.link, self.cfg, self.stats, self.clock
+        t_usec = self.plant.time_usec
+        hold.reached(t_usec)
+        self.log(f"held at t={t_usec / USEC_PER_S:.3f} s")
+        c0 = heard = clock()
+        next_resend = c0 + cfg.resend_timeout_s
+        while hold.due(t_usec) and self.lockstep.stop_reason is None:
+            now = clock()
+            if now >= next_resend and link.peer is not None:
+                link.resend_set()
+                st.hold_resends += 1
+                next_resend = now + cfg.resend_timeout_s
+            if link.recv(HOLD_WAIT_S):  # its answers to the re-sent set: heard, nothing to apply
+                heard = clock()
+            if link.commands:
+                self._answer_commands()
+            hold.poll(t_usec)
+            if clock() - heard > cfg.lost_timeout_s:
+                self.log(f"held at t={t_usec / USEC_PER_S:.3f} s: the autopilot went silent; hold ended")
+                hold.hold_at_usec = None
+        hold.released()
+        st.holds += 1
+        st.held_s += clock() - c0
+        self.lockstep.enter(self.lockstep.mode)  # pacing starts over from here: a hold is not a slip
 
     def _answer_commands(self) -> None:
         """The autopilot's forwarded commands (MAV_CMD_INJECT_FAILURE as COMMAND_INT: param1..3 unit, type,

@@ -45,6 +45,9 @@ class HilStats:
     pace_slips: int = 0  # times the pacing fell > 0.25 s behind and re-anchored
     drift_max_s: float = 0.0  # paced lockstep: max |wall − simulated/speed| since lockstep, re-anchors included
     drift_end_s: float = 0.0  # the same at the end
+    holds: int = 0  # holds of the control port (simulator.hold), ended
+    held_s: float = 0.0  # wall time spent held (not in wall_s's real-time factor: the world was paused)
+    hold_resends: int = 0  # the answered last set re-sent while held
 
     @property
     def steps(self) -> int:
@@ -60,7 +63,8 @@ class HilStats:
 
     @property
     def real_time_factor(self) -> float:
-        return self.sim_s / self.wall_s if self.wall_s > 0 else 0.0
+        running = self.wall_s - self.held_s
+        return self.sim_s / running if running > 0 else 0.0
 
     def per_step_us(self) -> dict[str, float]:
         """Mean µs per control period of each phase."""
@@ -78,7 +82,7 @@ class HilStats:
             wall_s=self.wall_s,
             real_time_factor=self.real_time_factor,
             per_step_us=self.per_step_us(),
-            exchange_us=self.wall_s / self.steps * 1e6 if self.steps else 0.0,
+            exchange_us=(self.wall_s - self.held_s) / self.steps * 1e6 if self.steps else 0.0,
             jitter_s=dict(self.jitter_s),
             period_err_s=dict(self.period_err_s),
         )
@@ -97,6 +101,8 @@ class HilStats:
         ]
         if self.pace_slips:
             parts.append(f"pace slips {self.pace_slips}")
+        if self.holds:
+            parts.append(f"holds {self.holds} ({self.held_s:.2f} s)")
         if self.jitter_s.get("count"):
             j = self.jitter_s
             parts.append(f"jitter p99 {j['p99'] * 1e3:.3f} ms max {j['max'] * 1e3:.3f} ms")
