@@ -32,7 +32,6 @@ import numpy as np
 from quadsil_common.fastmav import pack_message
 from quadsil_common.geo import Origin
 from quadsil_common.mav import mavlink
-from quadsil_common.ports import LOCALHOST
 from simulator.hil_set import SetEncoder
 from simulator.hil_socket import PORT_CLOSED_LOST_S, Answer, HilSocket, fast_answer, motor_cmd_from, open_hil_socket
 from simulator.hil_stats import USEC_PER_S, HilStats
@@ -201,7 +200,7 @@ class HilSimulator:
         if ex.mode is Mode.WAITING and not ex.wait_for_peer():
             return self._finish(status)
         if ex.mode is Mode.FREE_RUN:
-            self.log(f"free-running from t=0 with motors off; HIL on udp {LOCALHOST}:{link.port}")
+            self.log(f"free-running from t=0 with motors off; HIL on udp {link.host}:{link.port}")
         st.wall_start_s = clock()  # the world starts now
         # --hold-start: lockstep on the very first set (re-sent until answered), no free-run at all.
         ex.enter(Mode.LOCKSTEP if cfg.hold_start else Mode.FREE_RUN)

@@ -169,6 +169,11 @@ class HilSocket:
     def port(self) -> int:
         return self.sock.getsockname()[1]
 
+    @property
+    def host(self) -> str:
+        """The address bound (127.0.0.1 unless --bind said otherwise)."""
+        return self.sock.getsockname()[0]
+
     def send_set(self) -> None:
         """Send :attr:`frames` to the peer (send errors counted, never raised)."""
         c0 = self.clock()

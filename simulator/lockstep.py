@@ -38,7 +38,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from quadsil_common.mav import mavlink
-from quadsil_common.ports import LOCALHOST
 from quadsil_common.udp import SPIN_S
 from simulator.hil_socket import PORT_CLOSED_LOST_S, HilSocket, motor_cmd_from
 from simulator.hil_stats import USEC_PER_S, HilStats
@@ -107,7 +106,7 @@ class Lockstep:
 
     def wait_for_peer(self) -> bool:
         """The world paused until the first valid MAVLink datagram; False if a stop came first."""
-        self.log(f"waiting for the autopilot on udp {LOCALHOST}:{self.link.port} (world paused at t=0)")
+        self.log(f"waiting for the autopilot on udp {self.link.host}:{self.link.port} (world paused at t=0)")
         while self.stop_reason is None:
             self.link.recv(0.1)
             if self.link.peer is not None:
