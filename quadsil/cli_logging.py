@@ -3,8 +3,8 @@
 - info lines (what the command is doing) go to stdout as plain lines, exactly as they were printed before;
 - warnings and errors go to stderr as ``NAME: message`` (warnings ``NAME: warning: message``);
 - ``-q`` hides the info lines (a command still prints its product: tables, metrics, paths; and warnings);
-- ``-v`` adds our debug lines, ``-vv`` also the libraries' (dask, zenoh, matplotlib), which stay at WARNING
-  otherwise;
+- ``-v`` adds our debug lines and the libraries' warnings, ``-vv`` all the libraries' lines (dask, zenoh,
+  matplotlib: only their errors otherwise — dask's "worker still alive after 4 s, killing" at close is no news);
 - progress bars (tqdm) are on stderr only when it is a terminal and ``-q`` is not given (CI logs stay clean).
 
 Try it: ``quadsil report /nonexistent`` prints ``quadsil report: no recording directory ...`` on stderr and exits
@@ -20,7 +20,7 @@ import sys
 
 from tqdm import tqdm
 
-# our packages' loggers follow -v/-q; everyone else's stays at WARNING unless -vv
+# our packages' loggers follow -v/-q; the libraries' lines (which propagate to the root) are filtered by _Ours
 PACKAGES = ("quadsil", "quadsil_lab", "gcs_scripts", "quadsil_common", "autopilot", "simulator")
 
 
@@ -59,9 +59,18 @@ class _Console(logging.StreamHandler):
             self.handleError(record)
 
 
-class _Below(logging.Filter):
+class _Ours(logging.Filter):
+    """Records of our packages below ``below``; the libraries' only from ``others`` up (and below ``below``)."""
+
+    def __init__(self, others: int, below: int = logging.CRITICAL + 1):
+        super().__init__()
+        self.others, self.below = others, below
+
     def filter(self, record: logging.LogRecord) -> bool:
-        return record.levelno < logging.WARNING
+        if record.levelno >= self.below:
+            return False
+        ours = record.name.split(".", 1)[0] in PACKAGES
+        return ours or record.levelno >= self.others
 
 
 class _ErrFormatter(logging.Formatter):
@@ -86,16 +95,19 @@ def setup_logging(args, name: str) -> None:
     WARNING to stdout as the bare message, WARNING and above to stderr prefixed by ``name``. Replaces what an
     earlier call installed (in-process callers run several commands)."""
     reset_logging()
+    verbose = getattr(args, "verbose", 0)
+    others = logging.NOTSET if verbose >= 2 else logging.WARNING if verbose else logging.ERROR
     root = logging.getLogger()
     out = _Console("stdout")
-    out.addFilter(_Below())
+    out.addFilter(_Ours(others, below=logging.WARNING))
     out.setFormatter(logging.Formatter("%(message)s"))
     err = _Console("stderr")
     err.setLevel(logging.WARNING)
+    err.addFilter(_Ours(others))
     err.setFormatter(_ErrFormatter(name))
     root.addHandler(out)
     root.addHandler(err)
-    root.setLevel(logging.DEBUG if getattr(args, "verbose", 0) >= 2 else logging.WARNING)
+    root.setLevel(logging.DEBUG if verbose >= 2 else logging.WARNING)
     for p in PACKAGES:
         logging.getLogger(p).setLevel(level_of(args))
 

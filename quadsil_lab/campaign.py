@@ -24,6 +24,10 @@ workers. Figures (box plots per metric) go beside the table.
 
 The cluster: by default a LocalCluster (``--workers 2`` processes, one thread each, no dashboard, 127.0.0.1 only);
 ``--scheduler tcp://127.0.0.1:PORT`` uses an existing one (``dask scheduler`` + ``dask worker`` processes).
+
+Output: the progress bar (stderr, only on a terminal and not with ``-q``), progress lines (hidden by ``-q``),
+then the summary and the files written. Ctrl-C stops the cluster and exits 130; the finished flights stay in the
+table and the same command resumes from there.
 """
 
 from __future__ import annotations
@@ -32,18 +36,23 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import logging
 import math
 import os
+import signal
 import sys
+import threading
 import time
 import tomllib
 import zlib
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from autopilot import trajectories
 from autopilot.control import gains as G
+from quadsil.cli_logging import add_verbosity, setup_logging, show_progress
 from simulator.scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, scenario_to_toml
 
 SPEC_KEYS = {"name", "controllers", "cases", "scenarios", "seeds", "duration_s", "preset", "root_seed", "mismatch"}
@@ -51,6 +60,7 @@ METRICS = ("rms_pos_m", "max_pos_m", "rms_att_deg", "rms_torque_nm", "energy_j")
 COLUMNS = ("job", "config", "controller", "case", "scenario", "seed", "sample", "plant_seed", "mass_f", "inertia_f",
            "drag_f", "motor_tau_f", "wind_n", "wind_dir_rad", "gust_sigma_n") + METRICS + ("diverged", "sim_s")
 LOOPBACK = ("127.0.0.1", "localhost")
+log = logging.getLogger(__name__)
 
 
 class SpecError(ValueError):
@@ -319,9 +329,12 @@ def open_client(scheduler: str | None, workers: int):
         return Client(check_scheduler(scheduler), timeout="10s"), None
     # no dashboard; the scheduler's HTTP routes (health, metrics) on a free loopback port, not 8787 of all hosts;
     # ERROR: a nanny's "still alive after 4 s, killing" at close is no news (the jobs are done)
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR,
-                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    # the worker processes inherit SIGINT ignored: a terminal's Ctrl-C (sent to the whole process group) stops the
+    # campaign here, which closes them, instead of a traceback from each
+    with _sigint_ignored():
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address=None, scheduler_port=0, silence_logs=logging.ERROR,
+                               scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
     return Client(cluster), cluster
 
 
@@ -333,10 +346,27 @@ def priorities(jobs: list[Job], first=()) -> list[int]:
     return [(len(plants) if j.controller in first else 0) + len(plants) - rank[(j.seed, j.sample)] for j in jobs]
 
 
+@contextmanager
+def _sigint_ignored():
+    """SIGINT ignored meanwhile (in the main thread): while the cluster closes, a second Ctrl-C would leave its
+    processes behind; while it starts, the worker processes inherit it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def run_campaign(jobs: list[Job], out: Path, scheduler: str | None = None, workers: int = 2,
-                 progress: bool = True, log=print, first=()) -> dict:
+                 progress: bool = True, log=print, first=(), warn=None) -> dict:
     """Run the jobs not yet in the table at ``out`` (in :func:`priorities` order); returns counts, failures and the
-    throughput. ``throughput_x``: simulated seconds flown per wall second of the campaign, all workers together."""
+    throughput. ``throughput_x``: simulated seconds flown per wall second of the campaign, all workers together.
+    ``log`` gets progress lines, ``warn`` (default ``log``) the failed jobs. KeyboardInterrupt closes the client
+    and the cluster, then propagates (the finished jobs are in the table)."""
+    warn = warn or log
     from dask.distributed import as_completed
     from tqdm import tqdm
 
@@ -366,14 +396,15 @@ def run_campaign(jobs: list[Job], out: Path, scheduler: str | None = None, worke
                     bar.update(1)
                     fut.release()
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            with _sigint_ignored():
+                client.close()
+                if cluster is not None:
+                    cluster.close()
     wall = time.perf_counter() - t0
     if not failed:
         table.finalize(jobs)
     for jid, why in failed.items():
-        log(f"campaign: job {jid} failed: {why}")
+        warn(f"campaign: job {jid} failed: {why}")
     return {"jobs": len(jobs), "ran": len(pending) - len(failed), "skipped": len(jobs) - len(pending),
             "failed": failed, "wall_s": wall, "sim_s": sim_s, "throughput_x": sim_s / wall if pending else 0.0}
 
@@ -418,7 +449,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--no-figures", action="store_true", help="write no figures")
+    add_verbosity(ap)
     a = ap.parse_args(argv)
+    setup_logging(a, "quadsil campaign")
     if not 1 <= a.workers <= 64:
         ap.error(f"--workers must be 1..64, got {a.workers}")
     try:
@@ -428,13 +461,17 @@ def main(argv: list[str] | None = None) -> int:
         jobs = jobs_of(doc)
         name = str(doc.get("name", a.spec.stem))
         out = a.out or Path("out/campaign") / f"{name}.csv"
-        res = run_campaign(jobs, out, a.scheduler, a.workers, progress=not a.no_progress)
+        res = run_campaign(jobs, out, a.scheduler, a.workers, progress=not a.no_progress and show_progress(a),
+                           log=log.info, warn=log.warning)
     except (SpecError, ValueError) as e:
-        print(f"quadsil campaign: {e}", file=sys.stderr)
+        log.error("%s", e)
         return 2
     except OSError as e:  # the scheduler cannot be reached
-        print(f"quadsil campaign: cannot reach the scheduler {a.scheduler}: {e}", file=sys.stderr)
+        log.error("cannot reach the scheduler %s: %s", a.scheduler, e)
         return 2
+    except KeyboardInterrupt:
+        log.error("interrupted: the finished flights are in the table; the same command resumes")
+        return 130
     print(f"campaign: ran {res['ran']}, skipped {res['skipped']}, failed {len(res['failed'])} of {res['jobs']} "
           f"in {res['wall_s']:.1f} s wall ({res['throughput_x']:.1f} x: simulated s per wall s, all workers)")
     print(f"table: {out}")

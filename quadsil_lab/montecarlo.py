@@ -20,18 +20,24 @@ position error > FAIL_MAX_POS_M) with its Wilson 95 % interval; paired compariso
 the mean difference and the ratio of means, each with a paired bootstrap CI.
 
     python -m quadsil_lab.montecarlo --per-cell 100        # or: quadsil montecarlo --per-cell 100
+
+The flights run as a campaign (quadsil_lab.campaign: its table, its progress bar on a terminal, its resume);
+``-q`` prints only the summary and the report; Ctrl-C stops the cluster and exits 130, and the same command
+resumes from the flights already in ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from quadsil.cli_logging import add_verbosity, setup_logging, show_progress
 from simulator.faults import GustEvent
 from simulator.scenario import Scenario
 
@@ -41,6 +47,7 @@ BOOT_SEED = 20261217  # the bootstrap's own Generator: the report is reproducibl
 REPORT_METRICS = ("rms_pos_m", "max_pos_m", "rms_att_deg", "energy_j")
 CLAIM_RATIO = 0.5  # the paper's claim checked here: adaptive RMS position error <= 0.5 x the tuned PID's
 MIN_PAIRS = 10  # fewer pairs than this decide nothing (their bootstrap CI would be a handful of points)
+log = logging.getLogger(__name__)
 
 
 def _range(v, what: str, lo: float, hi: float) -> tuple[float, float]:
@@ -307,13 +314,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first", nargs="*", default=["adaptive", "pid"],
                     help="controllers whose flights run before the others' (the claim's pair; default adaptive pid)")
     ap.add_argument("--report-only", action="store_true", help="the tables from the existing --out, no flights")
+    add_verbosity(ap)
     a = ap.parse_args(argv)
+    setup_logging(a, "quadsil montecarlo")
     if not 2 <= a.per_cell <= 100_000:
         ap.error(f"--per-cell must be 2..100000, got {a.per_cell}")
     try:
         if not a.report_only:
             jobs = C.jobs_of(spec(a.per_cell, a.cases, a.controllers or "all", a.duration))
-            res = C.run_campaign(jobs, a.out, a.scheduler, a.workers, first=tuple(a.first))
+            res = C.run_campaign(jobs, a.out, a.scheduler, a.workers, progress=show_progress(a), log=log.info,
+                                 first=tuple(a.first), warn=log.warning)
             print(f"montecarlo: ran {res['ran']}, skipped {res['skipped']}, failed {len(res['failed'])} in "
                   f"{res['wall_s']:.0f} s wall ({res['throughput_x']:.1f} x)")
             if res["failed"]:
@@ -322,8 +332,14 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"no campaign table at {a.out}")
         rows = C.read_table(a.out)
     except ValueError as e:
-        print(f"quadsil montecarlo: {e}", file=sys.stderr)
+        log.error("%s", e)
         return 2
+    except OSError as e:  # the scheduler cannot be reached
+        log.error("cannot reach the scheduler %s: %s", a.scheduler, e)
+        return 2
+    except KeyboardInterrupt:
+        log.error("interrupted: the finished flights are in %s; the same command resumes", a.out)
+        return 130
     md = report_md(rows)
     a.out.with_suffix(".md").write_text(md)
     C.figures(rows, a.out.parent, a.out.stem)

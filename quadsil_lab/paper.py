@@ -2,20 +2,27 @@
 
 Every case × controller × preset is flown in the in-process closed loop (quadsil_lab.closed_loop) with the paper's
 drag and disturbances; one table is printed and written, and the paper's figures (Figs. 5–14) are drawn per preset.
+A progress bar with ETA runs on stderr when it is a terminal; ``-q`` prints only the tables and the files written.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import logging
 import math
 import sys
 import time
 from pathlib import Path
 
+from tqdm import tqdm
+
 from autopilot.control import KINDS
 from autopilot.trajectories import CASES
+from quadsil.cli_logging import add_verbosity, setup_logging, show_progress
 from quadsil_lab.closed_loop import run_case
+
+log = logging.getLogger(__name__)
 
 PRESETS = ("paper", "default")
 SCENARIOS = ("paper", "payload_wind")
@@ -67,23 +74,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=Path("out/paper"))
     ap.add_argument("--no-figures", action="store_true")
+    add_verbosity(ap)
     a = ap.parse_args(argv)
+    setup_logging(a, "quadsil paper")
 
     combos = [(c, s, k, p) for c in a.cases for s in a.scenarios for p in a.presets for k in a.controllers]
     results = []
     t0 = time.perf_counter()
-    for i, (case, sc, kind, preset) in enumerate(combos, 1):
-        label = f"[{i:2d}/{len(combos)}] {case} {sc:12s} {kind:11s} {preset:7s}"
+    # the bar counts runs, advanced by each run's simulated fraction, so its ETA moves within a run too
+    with tqdm(total=len(combos), unit="run", file=sys.stderr, disable=not show_progress(a), dynamic_ncols=True,
+              bar_format="{l_bar}{bar}| {n:.1f}/{total_fmt} runs [{elapsed}<{remaining}]") as bar:
+        for i, (case, sc, kind, preset) in enumerate(combos, 1):
+            label = f"[{i:2d}/{len(combos)}] {case} {sc:12s} {kind:11s} {preset:7s}"
+            bar.set_description(f"{case} {sc} {kind} {preset}", refresh=False)
+            done = [0.0]  # the fraction of this run already counted
 
-        def progress(f, label=label):
-            if sys.stdout.isatty():  # a live percentage for a person; logs get one line per run
-                print(f"\r{label} {100 * f:5.1f} %", end="", flush=True)
+            def progress(f, done=done):
+                bar.update(f - done[0])
+                done[0] = f
 
-        r = run_case(case, kind, preset, sc, duration_s=a.duration, seed=a.seed, progress=progress)
-        results.append(r)
-        status = "DIVERGED" if r.diverged else f"rms {r.metrics.rms_pos_err_m:.3f} m"
-        cr = "\r" if sys.stdout.isatty() else ""
-        print(f"{cr}{label} done in {r.wall_s:5.2f} s ({r.sim_s / r.wall_s:5.0f}x real time), {status}", flush=True)
+            r = run_case(case, kind, preset, sc, duration_s=a.duration, seed=a.seed, progress=progress)
+            bar.update(1.0 - done[0])
+            results.append(r)
+            status = "DIVERGED" if r.diverged else f"rms {r.metrics.rms_pos_err_m:.3f} m"
+            log.info("%s done in %5.2f s (%5.0fx real time), %s", label, r.wall_s, r.sim_s / r.wall_s, status)
 
     rows = [_row(r) for r in results]
     table = format_table(rows)
@@ -109,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                     if group:
                         n += len(paper_figures(group, a.out, f"{preset}_{sc}"))
         print(f"\n{n} figures written to {a.out}/")
-    print(f"total {time.perf_counter() - t0:.1f} s")
+    log.info("total %.1f s", time.perf_counter() - t0)
     return 0
 
 
@@ -141,12 +155,16 @@ def ablation_main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadsil paper-ablation")
     ap.add_argument("--case", default="case2", choices=CASES)
     ap.add_argument("--duration", type=float, default=160.0)
+    add_verbosity(ap)
     a = ap.parse_args(argv)
+    setup_logging(a, "quadsil paper-ablation")
     print(f"{a.case}, adaptive controller, `paper` preset with one change at a time (scenario paper, seed 0)")
     print(f"{'variant':48s} {'rms_pos_m':>10s} {'max_pos_m':>10s} {'rms_att_deg':>11s}")
-    for label, ov in ABLATION:
-        r = run_case(a.case, "adaptive", "paper", "paper", duration_s=a.duration, seed=0, overrides=ov)
-        m = r.metrics
-        tail = f"  (diverged at t = {r.sim_s:.1f} s)" if r.diverged else ""
-        print(f"{label:48s} {m.rms_pos_err_m:10.3f} {m.max_pos_err_m:10.3f} {m.rms_att_err_deg:11.2f}{tail}")
+    with tqdm(ABLATION, unit="run", file=sys.stderr, disable=not show_progress(a), dynamic_ncols=True) as bar:
+        for label, ov in bar:
+            r = run_case(a.case, "adaptive", "paper", "paper", duration_s=a.duration, seed=0, overrides=ov)
+            m = r.metrics
+            tail = f"  (diverged at t = {r.sim_s:.1f} s)" if r.diverged else ""
+            bar.write(f"{label:48s} {m.rms_pos_err_m:10.3f} {m.max_pos_err_m:10.3f} {m.rms_att_err_deg:11.2f}{tail}",
+                      file=sys.stdout)
     return 0

@@ -27,12 +27,16 @@ from a source checkout by naming that file:
     quadsil tune --write autopilot/control/tuned_default.json
 
 and commits it with the docs/paper.md numbers it changes. An installed package is never written into.
+
+Output: the results and the summary table on stdout; each new best point is a progress line (hidden by ``-q``);
+a progress bar with ETA per evaluation on stderr when it is a terminal (not with ``-q``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 import time
@@ -41,10 +45,14 @@ from pathlib import Path
 import cma
 import numpy as np
 from scipy.optimize import minimize
+from tqdm import tqdm
 
 from autopilot.control import KINDS
 from autopilot.control import gains as G
+from quadsil.cli_logging import add_verbosity, setup_logging, show_progress
 from quadsil_lab.closed_loop import run_case
+
+log = logging.getLogger(__name__)
 
 TRAIN_SEED = 12345
 TRAIN_SEEDS = (12345, 12346)
@@ -120,10 +128,10 @@ def start_values(kind: str, start: str = "table") -> dict[str, float]:
 
 
 class _Objective:
-    """Log-gain vector → mean training cost; counts evaluations and keeps the best point."""
+    """Log-gain vector → mean training cost; counts evaluations (``tick()`` after each) and keeps the best point."""
 
-    def __init__(self, kind: str, ref: np.ndarray, seeds, log):
-        self.kind, self.ref, self.seeds, self.log = kind, ref, tuple(seeds), log
+    def __init__(self, kind: str, ref: np.ndarray, seeds, log, tick=None):
+        self.kind, self.ref, self.seeds, self.log, self.tick = kind, ref, tuple(seeds), log, tick
         self.names = TUNED[kind]
         self.evals = 0
         self.best = {"cost": math.inf, "values": None, "x": None}
@@ -138,6 +146,8 @@ class _Objective:
         except ValueError:  # outside a gain's declared range
             c = 1e3
         self.evals += 1
+        if self.tick is not None:
+            self.tick()
         if c < self.best["cost"]:
             self.best.update(cost=c, values=values, x=np.array(x, dtype=float))
             self.log(f"  {self.kind:11s} eval {self.evals:4d}  cost {c:.4f}  (best)")
@@ -145,10 +155,10 @@ class _Objective:
 
 
 def tune_kind(kind: str, max_evals: int, ref: np.ndarray, rounds: int = 2, log=print, seeds=(TRAIN_SEED,),
-              start: str = "table") -> dict:
+              start: str = "table", tick=None) -> dict:
     """Bounded Nelder–Mead in log-gain space, restarted ``rounds`` times from the best point (a fresh simplex
     escapes the collapsed one); ``max_evals`` closed-loop evaluations per round."""
-    f = _Objective(kind, ref, seeds, log)
+    f = _Objective(kind, ref, seeds, log, tick)
     x = np.array([math.log(max(v, 1e-3)) for v in start_values(kind, start).values()])
     bounds = [_bounds(n) for n in f.names]
     lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
@@ -164,10 +174,11 @@ def tune_kind(kind: str, max_evals: int, ref: np.ndarray, rounds: int = 2, log=p
 
 
 def tune_kind_cma(kind: str, budget: int, ref: np.ndarray, seeds=TRAIN_SEEDS, popsize: int = 8,
-                  sigma0: float = SIMPLEX_STEP, cma_seed: int = 1, start: str = "table", log=print) -> dict:
+                  sigma0: float = SIMPLEX_STEP, cma_seed: int = 1, start: str = "table", log=print,
+                  tick=None) -> dict:
     """CMA-ES in log-gain space within the gains' declared ranges: at most ``budget`` evaluations (whole
     generations of ``popsize``), step size ``sigma0`` (0.5 = ×1.65 per gain), seeded by ``cma_seed``."""
-    f = _Objective(kind, ref, seeds, log)
+    f = _Objective(kind, ref, seeds, log, tick)
     x0 = np.array([math.log(max(v, 1e-3)) for v in start_values(kind, start).values()])
     bounds = [_bounds(n) for n in f.names]
     c0 = f(x0)
@@ -203,16 +214,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", type=Path, default=None, metavar="PATH",
                     help="store the result as JSON at PATH (the shipped preset: autopilot/control/tuned_default.json "
                     "in a source checkout)")
+    add_verbosity(ap)
     a = ap.parse_args(argv)
+    setup_logging(a, "quadsil tune")
     if a.evals < 1 or a.rounds < 1 or a.popsize < 2 or not (0.0 < a.sigma0 < 10.0):
         ap.error("--evals, --rounds must be >= 1, --popsize >= 2, 0 < --sigma0 < 10")
     if set(a.train_seeds) & set(a.test_seeds):
         ap.error("training and test seeds must differ (the test set is held out)")
     ref = training_reference()
     budget = a.evals * a.rounds
-    print(f"training trajectory: {len(ref) / CONTROL_RATE_HZ:.1f} s, {len(TRAIN_LEGS)} legs; {a.optimizer}, "
-          f"{budget} evaluations per controller x {len(a.train_seeds)} training seeds {a.train_seeds}; "
-          f"held-out test seeds {a.test_seeds}")
+    log.info(f"training trajectory: {len(ref) / CONTROL_RATE_HZ:.1f} s, {len(TRAIN_LEGS)} legs; {a.optimizer}, "
+             f"{budget} evaluations per controller x {len(a.train_seeds)} training seeds {a.train_seeds}; "
+             f"held-out test seeds {a.test_seeds}")
     base = a.write if a.write is not None and a.write.exists() else G.TUNED_FILE
     result = json.loads(base.read_text()) if base.exists() else {}
     command = ("quadsil tune" + (f" --write {a.write}" if a.write else "") + f" --optimizer {a.optimizer}"
@@ -222,27 +235,42 @@ def main(argv: list[str] | None = None) -> int:
                   if a.optimizer == "cma" else ""))
     t0 = time.perf_counter()
     summary = []
-    for kind in a.controllers:
-        tk = time.perf_counter()
-        if a.optimizer == "cma":
-            r = tune_kind_cma(kind, budget, ref, a.train_seeds, a.popsize, a.sigma0, a.cma_seed, a.start)
-        else:
-            r = tune_kind(kind, a.evals, ref, a.rounds, seeds=a.train_seeds, start=a.start)
-        start = start_values(kind, a.start) | FIXED
-        r["test_cost"] = held_out(kind, r["values"], ref, a.test_seeds)
-        r["start_test_cost"] = held_out(kind, start, ref, a.test_seeds)
-        incumbent_test = held_out(kind, {n: G.preset_values("default", kind)[n] for n in TUNED[kind]} | FIXED, ref,
-                                  a.test_seeds)
-        r.update(optimizer=a.optimizer, command=command, train_seeds=list(a.train_seeds),
-                 test_seeds=list(a.test_seeds), wall_s=round(time.perf_counter() - tk, 1))
-        better = r["test_cost"] < incumbent_test
-        print(f"{kind}: train {r['start_cost']:.4f} -> {r['cost']:.4f} in {r['evaluations']} evaluations; "
-              f"test {r['start_test_cost']:.4f} -> {r['test_cost']:.4f} (shipped default: {incumbent_test:.4f})"
-              f"{'' if better else ' - not better on the test seeds: the shipped entry stays'}")
-        print("  " + ", ".join(f"{k}={v:.4g}" for k, v in r["values"].items()))
-        summary.append((kind, r["start_cost"], r["cost"], r["start_test_cost"], r["test_cost"], incumbent_test))
-        if better:
-            result[kind] = r
+    # per kind: the start point, the budget, three held-out scores (the bar's unit: one evaluation)
+    per_kind = budget + 4
+    bar = tqdm(total=per_kind * len(a.controllers), unit="eval", file=sys.stderr, disable=not show_progress(a),
+               dynamic_ncols=True)
+    tick = lambda: bar.update(1)  # noqa: E731
+    product = lambda s: tqdm.write(s, file=sys.stdout)  # noqa: E731 — a line above the bar, never through it
+    with bar:
+        for i, kind in enumerate(a.controllers):
+            bar.set_description(kind, refresh=False)
+            tk = time.perf_counter()
+            if a.optimizer == "cma":
+                r = tune_kind_cma(kind, budget, ref, a.train_seeds, a.popsize, a.sigma0, a.cma_seed, a.start,
+                                  log=log.info, tick=tick)
+            else:
+                r = tune_kind(kind, a.evals, ref, a.rounds, seeds=a.train_seeds, start=a.start, log=log.info,
+                              tick=tick)
+            bar.n = i * per_kind + budget + 1  # Nelder-Mead may end a few evaluations off its budget
+            start = start_values(kind, a.start) | FIXED
+            r["test_cost"] = held_out(kind, r["values"], ref, a.test_seeds)
+            tick()
+            r["start_test_cost"] = held_out(kind, start, ref, a.test_seeds)
+            tick()
+            incumbent_test = held_out(kind, {n: G.preset_values("default", kind)[n] for n in TUNED[kind]} | FIXED,
+                                      ref, a.test_seeds)
+            tick()
+            r.update(optimizer=a.optimizer, command=command, train_seeds=list(a.train_seeds),
+                     test_seeds=list(a.test_seeds), wall_s=round(time.perf_counter() - tk, 1))
+            better = r["test_cost"] < incumbent_test
+            product(f"{kind}: train {r['start_cost']:.4f} -> {r['cost']:.4f} in {r['evaluations']} evaluations; "
+                    f"test {r['start_test_cost']:.4f} -> {r['test_cost']:.4f} (shipped default: "
+                    f"{incumbent_test:.4f})"
+                    f"{'' if better else ' - not better on the test seeds: the shipped entry stays'}")
+            product("  " + ", ".join(f"{k}={v:.4g}" for k, v in r["values"].items()))
+            summary.append((kind, r["start_cost"], r["cost"], r["start_test_cost"], r["test_cost"], incumbent_test))
+            if better:
+                result[kind] = r
     print(f"\n{'kind':11s} {'train start':>11s} {'train tuned':>11s} {'test start':>10s} {'test tuned':>10s} "
           f"{'test shipped':>12s}")
     for row in summary:
@@ -252,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         "optimizer": "each kind's entry names its optimizer, seeds and command",
         "cost": "mean over the seeds of rms_pos_m + 0.2 max_pos_m + 0.1 rms_torque_nm on the training trajectory",
     }
-    print(f"tuning took {time.perf_counter() - t0:.0f} s")
+    log.info("tuning took %.0f s", time.perf_counter() - t0)
     if a.write is not None:
         a.write.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
         print(f"wrote {a.write}")
