@@ -141,6 +141,30 @@ def test_tune_quiet_prints_the_results_not_the_search(tmp_path, monkeypatch, cap
     assert quiet.err == default.err == ""
 
 
+def test_progress_bars_have_an_eta_on_a_terminal(tmp_path, monkeypatch, capsys):
+    """As on a terminal (show_progress true unless -q): the bar on stderr, with elapsed<remaining; the results on
+    stdout above it."""
+    from quadsil_lab import paper, tune
+
+    for module in (paper, tune):
+        monkeypatch.setattr(module, "show_progress", lambda args: not args.quiet)
+    monkeypatch.setattr(tune, "cost_of", lambda kind, values, ref, seeds=(): sum(v * v for v in values.values()))
+    monkeypatch.setattr(tune, "held_out", lambda kind, values, ref, seeds: 1.0)
+    assert tune.main(["--controllers", "pid", "--optimizer", "cma", "--evals", "7", "--rounds", "1",
+                      "--popsize", "3"]) == 0
+    got = capsys.readouterr()
+    assert "pid: " in got.err and "11/11" in got.err and "eval" in got.err, got.err  # 1 + 7 + 3 held-out scores
+    assert "<00:00" in got.err and "pid: train" in got.out
+    assert paper.main(["--cases", "case2", "--controllers", "pid", "--presets", "default", "--scenarios", "paper",
+                       "--duration", "2", "--no-figures", "--out", str(tmp_path)]) == 0
+    got = capsys.readouterr()
+    assert "1.0/1 runs [" in got.err and "<00:00]" in got.err, got.err
+    assert "case2  paper     pid" in got.out
+    assert tune.main(["--controllers", "pid", "--optimizer", "cma", "--evals", "7", "--rounds", "1",
+                      "--popsize", "3", "-q"]) == 0
+    assert capsys.readouterr().err == ""  # -q: no bar
+
+
 @pytest.mark.parametrize("name, argv, err", [
     ("fly", ["--size", "-4", "-q"], "quadsil fly: --size, --altitude and --speed must be > 0"),
     ("fly", ["--mission", "{tmp}/nope.plan", "-q"], "quadsil fly: FAILED: mission file {tmp}/nope.plan: no such file"),
