@@ -32,7 +32,7 @@ from pathlib import Path
 
 from gcs_scripts.fly_rectangle import CASES, CONTROLLERS, FlightResult, fly, save_figures
 from gcs_scripts.gcs_client import GcsError
-from quadsil.cli_logging import add_verbosity, setup_logging
+from quadsil_common.cli_logging import add_verbosity, setup_logging
 
 log = logging.getLogger("gcs_scripts.compare")  # not __name__: "__main__" when run with -m
 

@@ -61,7 +61,7 @@ from gcs_scripts.gcs_client import (
     MissionRejected,
     enum_name,
 )
-from quadsil.cli_logging import add_verbosity, setup_logging
+from quadsil_common.cli_logging import add_verbosity, setup_logging
 from quadsil_common.geo import Origin
 from quadsil_common.mav import mavlink
 from quadsil_common.metrics import TrackingMetrics, euler_from_quaternion, tracking_metrics, wrap_pi

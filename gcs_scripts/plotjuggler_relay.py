@@ -26,7 +26,7 @@ from typing import Any
 
 import zenoh
 
-from quadsil.cli_logging import add_verbosity, setup_logging
+from quadsil_common.cli_logging import add_verbosity, setup_logging
 from quadsil_common.ports import LOCALHOST
 from quadsil_common.telemetry import KEY_PREFIX
 from quadsil_common.zenoh_config import UnsafeZenohConfig, config_from_args

@@ -57,7 +57,7 @@ from gcs_scripts.report_data import (
     load_recording,
     tracking_metrics,
 )
-from quadsil.cli_logging import add_verbosity, setup_logging
+from quadsil_common.cli_logging import add_verbosity, setup_logging
 from quadsil_common.metrics import TrackingMetrics, euler_from_quaternion
 
 REQUIRED_FIELDS = {"control": ("t_s",), "state": ("t_s", "p_ned_m")}  # per topic

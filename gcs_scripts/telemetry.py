@@ -39,7 +39,7 @@ import zenoh.ext
 
 from gcs_scripts.recording import MCAP_FILE, McapRecordingWriter
 from gcs_scripts.telemetry_gaps import SequenceTracker, tx_of
-from quadsil.cli_logging import add_verbosity, setup_logging
+from quadsil_common.cli_logging import add_verbosity, setup_logging
 from quadsil_common.files import write_atomically
 from quadsil_common.telemetry import KEY_PREFIX, SCHEMA_VERSION, TelemetryPublisher, encode_record
 from quadsil_common.zenoh_config import (

@@ -40,8 +40,8 @@ from pathlib import Path
 
 from gcs_scripts.fly_rectangle import CONTROLLERS, FlightResult, fly, format_metrics
 from gcs_scripts.gcs_client import GcsError
-from quadsil.cli_logging import add_verbosity, setup_logging, verbosity_args
 from quadsil.launcher import VehicleError, host_router, vehicle_processes
+from quadsil_common.cli_logging import add_verbosity, setup_logging, verbosity_args
 from quadsil_common.ports import ZENOH_ROUTER_PORT
 
 CASE, SIZE_M, ALTITUDE_M, SPEED_M_S = "case2", 20.0, 10.0, 0.5  # Eq. (56)

@@ -21,7 +21,7 @@ from collections.abc import Iterable
 
 import zenoh
 
-from quadsil.cli_logging import add_verbosity, setup_logging
+from quadsil_common.cli_logging import add_verbosity, setup_logging
 from quadsil_common.ports import ZENOH_ROUTER_PORT
 from quadsil_common.zenoh_config import (
     UnsafeZenohConfig,

@@ -52,7 +52,7 @@ import numpy as np
 
 from autopilot import trajectories
 from autopilot.control import gains as G
-from quadsil.cli_logging import add_verbosity, setup_logging, show_progress
+from quadsil_common.cli_logging import add_verbosity, setup_logging, show_progress
 from simulator.scenario import BUILTIN_SCENARIOS, Scenario, load_scenario, scenario_to_toml
 
 SPEC_KEYS = {"name", "controllers", "cases", "scenarios", "seeds", "duration_s", "preset", "root_seed", "mismatch"}

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quadsil.cli_logging import add_verbosity, setup_logging, show_progress
+from quadsil_common.cli_logging import add_verbosity, setup_logging, show_progress
 from simulator.faults import GustEvent
 from simulator.scenario import Scenario
 

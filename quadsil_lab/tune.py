@@ -49,7 +49,7 @@ from tqdm import tqdm
 
 from autopilot.control import KINDS
 from autopilot.control import gains as G
-from quadsil.cli_logging import add_verbosity, setup_logging, show_progress
+from quadsil_common.cli_logging import add_verbosity, setup_logging, show_progress
 from quadsil_lab.closed_loop import run_case
 
 log = logging.getLogger(__name__)

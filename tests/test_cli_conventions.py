@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from quadsil import cli_logging
 from quadsil.cli import COMMANDS
+from quadsil_common import cli_logging
 
 REPO = Path(__file__).resolve().parents[1]
 # every command of `quadsil`, plus the two tools started as `python -m`
