@@ -45,6 +45,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
@@ -665,11 +666,18 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="quadsil-fuzz-") as tmp:
         log_dir = Path(tmp)
         results: list[Result] = []
-        if {"gcs", "api", "mission"} & set(args.surfaces):
-            results += soak_gcs_links(args, log_dir)
-        for name in SURFACES:
-            if name in RUNNERS and name in args.surfaces:
+        jobs = [n for n in SURFACES if n in RUNNERS and n in args.surfaces]
+        links = bool({"gcs", "api", "mission"} & set(args.surfaces))
+        # a bar with ETA per surface, on a terminal only (stdout carries the `name: value unit` lines)
+        with tqdm(total=len(jobs) + links, unit="surface", file=sys.stderr, disable=not sys.stderr.isatty()) as bar:
+            if links:
+                bar.set_description("gcs/api/mission links")
+                results += soak_gcs_links(args, log_dir)
+                bar.update()
+            for name in jobs:
+                bar.set_description(name)
                 results.append(RUNNERS[name](args, log_dir))
+                bar.update()
         for res in sorted(results, key=lambda r: SURFACES.index(r.surface)):
             print(f"fuzz_{res.surface}_messages: {res.messages} count")
             print(f"fuzz_{res.surface}_crashes: {res.crashes} count")
