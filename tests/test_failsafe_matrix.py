@@ -265,6 +265,14 @@ def inject(unit: int, ftype: int, instance: int = 1) -> Callable:
     return trigger
 
 
+def gps_back(p: Pilot) -> None:
+    """GPS on again, and the position known again before the next row: a row that starts at once met a vehicle
+    still without a position, which refused Mission mode for that (seen: the fence-refusal test that follows)."""
+    mark = p.t_s
+    inject(4, 0, 0)(p)
+    assert p.until(lambda: p.heard("Position regained", mark) is not None, 10.0), p.said()
+
+
 def sim_paused(p: Pilot) -> None:
     """The simulator stopped (SIGSTOP by its pid) for twice the autopilot's --sim-timeout (1 s), then resumed."""
     import os
@@ -337,7 +345,7 @@ ROWS = [
         cleanup=inject(101, 0)),
     # GPS off (position lost after 5 s of simulated time) in Hold: descend, land, disarm
     Row("gps-loss-hold", "fast", {"SYS_FAILURE_EN": 1}, inject(4, 1, 0), LAND, "Position lost: descending",
-        "landed", cleanup=inject(4, 0, 0), detect_s=10.0),
+        "landed", cleanup=gps_back, detect_s=10.0),
 ]
 
 
