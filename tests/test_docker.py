@@ -48,8 +48,13 @@ def test_compose_runs_a_router_three_vehicles_on_instance_offsets_and_a_recorder
         assert args.instance == n and args.bind == "0.0.0.0" and args.zenoh_config == "/etc/quadsil/client.json5"
         assert v["environment"]["QUADSIL_INSTANCE"] == str(n)  # what the image's HEALTHCHECK probes
         api, gcs = ports.api_local_port(n), ports.gcs_local_port(n)
-        assert v["ports"] == [f"127.0.0.1:{api}:{api}/udp", f"127.0.0.1:{gcs}:{gcs}/udp"]  # host loopback only
+        # in the router's network namespace (Zenoh on 127.0.0.1 there), its ports published by the router service
+        # on the host's loopback only
+        assert v["network_mode"] == "service:router" and "ports" not in v
+        assert {f"127.0.0.1:{api}:{api}/udp", f"127.0.0.1:{gcs}:{gcs}/udp"} <= set(services["router"]["ports"])
         assert v["depends_on"] == ["router"]
+    assert all(p.startswith("127.0.0.1:") for p in services["router"]["ports"])
+    assert services["recorder"]["network_mode"] == "service:router"
     rec = services["recorder"]["command"]
     assert rec[:2] == ["quadsil", "telemetry"] and "--record" in rec
     assert "recordings" in compose["volumes"]
@@ -62,6 +67,9 @@ def test_zenoh_configs_load_under_quadsils_rules():
 
     for name in ("router.json5", "client.json5"):
         load_config_file(DOCKER / "zenoh" / name)  # raises UnsafeZenohConfig: multicast on, implicit mode, ...
+        text = (DOCKER / "zenoh" / name).read_text()
+        # loopback only: the fleet shares one network namespace, so nothing listens on or dials another address
+        assert re.findall(r"tcp/[^\"]+", text) == ["tcp/127.0.0.1:7447"], name
 
 
 def test_dockerfile_is_multi_stage_non_root_with_healthcheck_and_expose():
