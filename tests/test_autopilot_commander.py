@@ -290,17 +290,24 @@ def test_full_battery_voltage(prm):
     )
 
 
-def test_low_battery_warns_and_critical_lands():
+def _drained(c: Commander, store, threshold: str, t_s: float) -> None:
+    """The pack 1 mAh past ``threshold`` (BAT_LOW_THR, BAT_CRIT_THR, ...), then one step at ``t_s`` in the air."""
+    c.battery.state.consumed_mah = store["BAT1_CAPACITY"] * (1 - store[threshold]) + 1
+    c.update(t_s, 0.004, ground(z=-5.0), [0.5] * 4)
+
+
+def _flying_with(low_bat_act: int) -> tuple[Commander, P.ParamStore]:
     store = P.ParamStore(P.default_table())
-    store.set("COM_LOW_BAT_ACT", P.LOW_BAT_LAND, P.INT32)
-    c = _flying(store.values)
-    cap = store["BAT1_CAPACITY"]
-    c.battery.state.consumed_mah = cap * (1 - store["BAT_LOW_THR"]) + 1
-    c.update(2.0, 0.004, ground(z=-5.0), [0.5] * 4)
+    store.set("COM_LOW_BAT_ACT", low_bat_act, P.INT32)
+    return _flying(store.values), store
+
+
+def test_low_battery_warns_and_critical_lands():
+    c, store = _flying_with(P.LOW_BAT_LAND)
+    _drained(c, store, "BAT_LOW_THR", 2.0)
     texts = [t for _, t in c.drain_outbox()]
     assert any(t.startswith("Low battery") for t in texts) and c.mode is Mode.HOLD
-    c.battery.state.consumed_mah = cap * (1 - store["BAT_CRIT_THR"]) + 1
-    c.update(3.0, 0.004, ground(z=-5.0), [0.5] * 4)
+    _drained(c, store, "BAT_CRIT_THR", 3.0)
     assert c.mode is Mode.LAND and c.system_status() == M.MAV_STATE_CRITICAL
     assert not math.isnan(c.battery.state.voltage_v)
 
@@ -411,12 +418,8 @@ def test_gcs_loss_disarm_action_disarms_in_the_air_and_says_why():
 
 def test_battery_failsafes_are_latched_by_level():
     """Each threshold is crossed once: its failsafe stays in the set (SYS_STATUS, pre-arm) and is not re-announced."""
-    store = P.ParamStore(P.default_table())
-    store.set("COM_LOW_BAT_ACT", P.LOW_BAT_WARN, P.INT32)
-    c = _flying(store.values)
-    cap = store["BAT1_CAPACITY"]
-    c.battery.state.consumed_mah = cap * (1 - store["BAT_CRIT_THR"]) + 1
-    c.update(2.0, 0.004, ground(z=-5.0), [0.5] * 4)
+    c, store = _flying_with(P.LOW_BAT_WARN)
+    _drained(c, store, "BAT_CRIT_THR", 2.0)
     assert {Failsafe.BATTERY_LOW, Failsafe.BATTERY_CRITICAL} <= c.failsafes
     assert Failsafe.BATTERY_EMERGENCY not in c.failsafes
     assert sum(t.startswith("Critical battery") for t in texts(c)) == 1

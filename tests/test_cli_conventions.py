@@ -109,15 +109,20 @@ def test_report_quiet_keeps_the_table(tmp_path, capsys):
     assert quiet.err == default.err == ""
 
 
+def _default_and_quiet(main, argv: list[str], capsys):
+    """What ``main(argv)`` printed, then what ``main(argv + ["-q"])`` did (both must exit 0)."""
+    assert main(argv) == 0
+    default = capsys.readouterr()
+    assert main([*argv, "-q"]) == 0
+    return default, capsys.readouterr()
+
+
 def test_paper_quiet_prints_only_the_tables(tmp_path, capsys):
     from quadsil_lab import paper
 
     argv = ["--cases", "case2", "--controllers", "pid", "--presets", "default", "--scenarios", "paper",
             "--duration", "2", "--no-figures", "--out", str(tmp_path)]
-    assert paper.main(argv) == 0
-    default = capsys.readouterr()
-    assert paper.main([*argv, "-q"]) == 0
-    quiet = capsys.readouterr()
+    default, quiet = _default_and_quiet(paper.main, argv, capsys)
     assert "done in" in default.out and "total " in default.out
     assert "done in" not in quiet.out and "total " not in quiet.out
     assert "case2  paper     pid" in quiet.out and "rms_pos paper [m]" in quiet.out
@@ -131,10 +136,7 @@ def test_tune_quiet_prints_the_results_not_the_search(tmp_path, monkeypatch, cap
     monkeypatch.setattr(tune, "cost_of", lambda kind, values, ref, seeds=(): sum(v * v for v in values.values()))
     monkeypatch.setattr(tune, "held_out", lambda kind, values, ref, seeds: 1.0)
     argv = ["--controllers", "pid", "--optimizer", "cma", "--evals", "7", "--rounds", "1", "--popsize", "3"]
-    assert tune.main(argv) == 0
-    default = capsys.readouterr()
-    assert tune.main([*argv, "-q"]) == 0
-    quiet = capsys.readouterr()
+    default, quiet = _default_and_quiet(tune.main, argv, capsys)
     assert "(best)" in default.out and "training trajectory" in default.out
     assert "(best)" not in quiet.out and "training trajectory" not in quiet.out
     assert "pid: train" in quiet.out and "test shipped" in quiet.out
