@@ -23,7 +23,7 @@ def euler_from_quat_wxyz(w: float, x: float, y: float, z: float) -> tuple[float,
 
 
 @jit
-def _measurement_rows(src, out):
+def measurement_rows_into(src, out):
     """``out`` (4×3) ← p, v, Θ (Eq. 3's ZYX angles of the normalised quaternion), Ω from the 13 ODOMETRY values
     ``src`` = x, y, z, q[4] (w, x, y, z), vx, vy, vz, rollspeed, pitchspeed, yawspeed (float32 values). A
     quaternion of norm ≤ 1e-6 (or NaN) gives NaN angles: never a division by zero inside the kernel."""
@@ -47,7 +47,7 @@ def measurement_of_wire(values) -> Measurement:
     The four arrays are rows of one float64 array (one allocation: this runs on the lockstep's critical path).
     """
     a = np.empty((4, 3))
-    _measurement_rows(np.array(values, dtype=np.float64), a)
+    measurement_rows_into(np.array(values, dtype=np.float64), a)
     return Measurement(a[0], a[1], a[2], a[3])
 
 

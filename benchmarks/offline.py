@@ -1,5 +1,6 @@
-"""Offline closed-loop speed: simulated seconds per wall second at 1 kHz physics / 250 Hz control, and the cost of
-one physics step and one control step. Prints `name: value unit` lines."""
+"""Offline closed-loop speed: simulated seconds per wall second at 1 kHz physics / 250 Hz control (run_case's
+compiled loop, and the step-by-step loop for comparison), and the cost of one physics step and one control step
+called from Python. Prints `name: value unit` lines."""
 
 from __future__ import annotations
 
@@ -56,6 +57,10 @@ def main() -> None:
         r = run_case("case2", kind, "default", "paper", duration_s=160.0, log_every=5)
         print(f"offline_case2_160s_wall_{kind}: {r.wall_s:.3f} s")
         print(f"offline_realtime_factor_{kind}: {r.sim_s / r.wall_s:.1f} x")
+    # the same flight step by step through Plant.advance and Controller.step (what run_case did before its
+    # compiled loop; still the path of scenarios with scheduled events)
+    r = run_case("case2", "adaptive", "default", "paper", duration_s=160.0, log_every=5, compiled=False)
+    print(f"offline_realtime_factor_adaptive_stepwise: {r.sim_s / r.wall_s:.1f} x")
 
 
 if __name__ == "__main__":

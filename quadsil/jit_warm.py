@@ -1,4 +1,5 @@
-"""Compile (or load from numba's cache) every jitted kernel of the simulator and the autopilot, once.
+"""Compile (or load from numba's cache) every jitted kernel of the simulator, the autopilot and the offline lab,
+once.
 
 ``make test`` and ``make demo`` run this after installing: on a fresh clone the first simulator and autopilot
 processes would otherwise spend ~10–20 s compiling at start-up (the numba cache lives in each package's
@@ -43,6 +44,9 @@ def warm() -> float:
             HilSimulator(plant, SensorModel(sensor_rng(sc.seed)), sock, HilConfig(), log=lambda _line: None)
         finally:
             sock.close()
+    from quadsil_lab.closed_loop import run_case
+
+    run_case("case2", "adaptive", "default", "paper", duration_s=0.1)  # the lab's compiled closed loop
     return time.perf_counter() - t0
 
 

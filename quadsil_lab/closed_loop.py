@@ -4,6 +4,11 @@ No network: each control period the plant state is turned into the autopilot's M
 does (float32 ODOMETRY fields through ``autopilot.state_source``), one controller step runs, and the plant integrates
 the motor command over the control period at the physics step. The same seed gives the same flight, in this loop and
 over MAVLink.
+
+Two implementations of that loop, which take the same float64 steps: a compiled one (:func:`_fly_span`, one call
+per few seconds of flight: the plant's RK4, the state source and the controller kernels, called from machine code)
+for scenarios without scheduled events, and the step-by-step Python one through ``Plant`` and ``Controller``, which
+also applies faults, payload changes and gusts. ``tests/test_closed_loop.py`` holds them bit-identical.
 """
 
 from __future__ import annotations
@@ -15,11 +20,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot import trajectories
-from autopilot.control.controller import make_controller
+from autopilot.control.controller import O_CMD, O_ETA, O_EULD, O_SIZE, O_T, O_TAU, O_ZETA, control_step_into, \
+    make_controller
 from autopilot.control.host import hover_rotor_rad_s
 from autopilot.control.types import Reference
-from autopilot.state_source import measurement_from_odometry
+from autopilot.state_source import measurement_rows_into, measurement_from_odometry
 from quadsil_common.metrics import TrackingMetrics, tracking_metrics
+from quadsil_lab._jit import jit
+from simulator.dynamics import integrate_cmd_into
 from simulator.scenario import Plant, Scenario, load_scenario
 
 CONTROL_RATE_HZ = 250.0
@@ -35,6 +43,15 @@ def wire_motor_cmd(motor_cmd: np.ndarray) -> np.ndarray:
     """The motor command as the simulator applies it after HIL_ACTUATOR_CONTROLS: float32, NaN → 0, clipped."""
     c = np.asarray(motor_cmd, dtype=np.float32).astype(np.float64)
     return np.fmin(np.fmax(c, 0.0), 1.0)  # fmax/fmin drop NaN: NaN -> 0
+
+
+@jit
+def motor_power_w(volts, omega_r, k_e: float, r_dc: float) -> float:
+    """Σ electrical power of the four motors, W: V_i (V_i − k_e ω_i) / R (Eq. 12's armature current times its voltage)."""
+    s = 0.0
+    for i in range(4):
+        s += volts[i] * (volts[i] - k_e * omega_r[i])
+    return s / r_dc
 
 
 @dataclass
@@ -102,8 +119,12 @@ def run_case(
     progress: Callable[[float], None] | None = None,
     reference: np.ndarray | None = None,
     divergence_m: float = 50.0,
+    compiled: bool | None = None,
 ) -> RunResult:
-    """Fly ``case``'s P_d(t) with one controller; metrics over the whole run (the rectangle's legs)."""
+    """Fly ``case``'s P_d(t) with one controller; metrics over the whole run (the rectangle's legs).
+
+    ``compiled``: None (default) takes the compiled loop unless the scenario schedules events; False forces the
+    step-by-step loop (the same flight, bit for bit; slower)."""
     sc = resolve_scenario(scenario, seed)
     plant = Plant(sc)
     dt = 1.0 / control_rate_hz
@@ -118,13 +139,33 @@ def run_case(
     # hover speed (the airborne plant starts there); landed, at rest
     rotor = hover_rotor_rad_s(ctrl) if sc.airborne else 0.0
     ctrl.reset(meas, Reference(p_ref[0], 0.0), rotor_rad_s=np.full(4, rotor))
-    log = RunLog()
     k_e = plant_param(plant, "k_e")
     r_dc = plant_param(plant, "r_dc")
     v_max = plant_param(plant, "v_max")
+    if compiled is None:
+        compiled = not sc.events  # faults, payload changes and gusts are applied by the Plant, step by step
+    elif compiled and sc.events:
+        raise ValueError("the compiled loop does not apply scheduled events; use compiled=False")
+    fly = _fly_compiled if compiled else _fly_stepwise
+    t0 = time.perf_counter()
+    arr, power, k, diverged = fly(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, progress,
+                                  k_e, r_dc, v_max)
+    wall = time.perf_counter() - t0
+    m = tracking_metrics(arr["p"], arr["p_d"], arr["euler"], arr["euler_d"], arr["torque_nm"],
+                         power[: k + 1], dt)
+    if diverged:
+        m = TrackingMetrics(float("inf"), float("inf"), m.rms_att_err_deg, m.rms_torque_nm, m.energy_j, m.samples)
+    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "custom")
+    return RunResult(case, kind, preset, name, m, arr, wall, (k + 1) * dt, diverged)
+
+
+def _fly_stepwise(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, progress, k_e, r_dc, v_max):
+    """The loop step by step through Plant.advance and Controller.step: (log arrays, power, last k, diverged)."""
+    n = len(t_grid)
+    dt = ctrl.dt_s
+    log = RunLog()
     power = np.empty(n)
     diverged = False
-    t0 = time.perf_counter()
     for k in range(n):
         ref = Reference(p_ref[k], 0.0)
         meas = measurement_of(plant.x)
@@ -132,7 +173,7 @@ def run_case(
         applied = wire_motor_cmd(cmd.motor_cmd)
         volts = applied * v_max
         omega_r = plant.x[13:17]
-        power[k] = float(volts @ (volts - k_e * omega_r)) / r_dc
+        power[k] = motor_power_w(volts, omega_r, k_e, r_dc)
         if k % log_every == 0:
             it = ctrl.internals()
             log.t_s.append(t_grid[k])
@@ -153,14 +194,113 @@ def run_case(
         if k % 25 == 0 and not (np.linalg.norm(plant.x[0:3] - p_ref[k]) <= divergence_m):  # NaN fails too
             diverged = True
             break
-    wall = time.perf_counter() - t0
-    arr = log.arrays()
-    m = tracking_metrics(arr["p"], arr["p_d"], arr["euler"], arr["euler_d"], arr["torque_nm"],
-                         power[: k + 1], dt)
-    if diverged:
-        m = TrackingMetrics(float("inf"), float("inf"), m.rms_att_err_deg, m.rms_torque_nm, m.energy_j, m.samples)
-    name = scenario if isinstance(scenario, str) else getattr(scenario, "name", "custom")
-    return RunResult(case, kind, preset, name, m, arr, wall, (k + 1) * dt, diverged)
+    return log.arrays(), power, k, diverged
+
+
+# the compiled loop's log: one float64 table, these columns in RunLog's order
+_LOG_COLUMNS = (("t_s", 1), ("p", 3), ("p_d", 3), ("euler", 3), ("euler_d", 3), ("eta_hat", 3), ("zeta_hat", 3),
+                ("thrust_n", 1), ("torque_nm", 3), ("volts", 4), ("rotor_rad_s", 4))
+_LOG_WIDTH = sum(w for _, w in _LOG_COLUMNS)
+_SPAN_STEPS = 1250  # control steps per compiled call (5 s at 250 Hz): the progress callback runs between calls
+
+
+@jit
+def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_phys, dt_us, n_phys, t_us, hold_us,
+              forces, torques, ground_z, ground_on, v_max, k_e, r_dc, log_every, show_estimates, divergence_m,
+              power, log):
+    """Control steps k0..k1-1 of :func:`_fly_stepwise`, the same arithmetic in one call: the float32 ODOMETRY
+    measurement (state_source), one controller step (Eqs. 16–52), the wire's float32 motor command, the plant's
+    RK4 (Eqs. 1–15, 53–54) over the control period with the disturbance held per hold period (rows of
+    forces/torques). Updates x, st, power and log in place; returns (last k, diverged, t_us)."""
+    src = np.empty(13)
+    m = np.empty((4, 3))
+    out = np.empty(O_SIZE)
+    cmd = np.empty(4)
+    volts = np.empty(4)
+    omega = np.empty(4)
+    for k in range(k0, k1):
+        for i in range(3):  # ODOMETRY's order: x y z, q w x y z, vx vy vz, rates
+            src[i] = np.float32(x[i])
+            src[7 + i] = np.float32(x[3 + i])
+            src[10 + i] = np.float32(x[10 + i])
+        for i in range(4):
+            src[3 + i] = np.float32(x[6 + i])
+        measurement_rows_into(src, m)
+        control_step_into(kind, g, nom, st, m[0], m[1], m[2], m[3], p_ref[k], 0.0, dt_ctrl, att, st_next, out)
+        for i in range(st.shape[0]):
+            st[i] = st_next[i]
+        for i in range(4):  # wire_motor_cmd: float32, then np.fmin(np.fmax(c, 0), 1) (NaN -> 0, -0.0 kept)
+            c = np.float64(np.float32(out[O_CMD + i]))
+            c = c if c >= 0.0 else 0.0
+            c = c if c <= 1.0 else 1.0
+            cmd[i] = c
+            volts[i] = c * v_max
+            omega[i] = x[13 + i]
+        power[k] = motor_power_w(volts, omega, k_e, r_dc)
+        if k % log_every == 0:
+            row = log[k // log_every]
+            row[0] = k * dt_ctrl
+            for i in range(3):
+                row[1 + i] = m[0, i]
+                row[4 + i] = p_ref[k, i]
+                row[7 + i] = m[2, i]
+                row[10 + i] = out[O_EULD + i]
+                row[13 + i] = out[O_ETA + i] if show_estimates else 0.0
+                row[16 + i] = out[O_ZETA + i] if show_estimates else 0.0
+                row[20 + i] = out[O_TAU + i]
+            row[19] = out[O_T]
+            for i in range(4):
+                row[23 + i] = volts[i]
+                row[27 + i] = omega[i]
+        n_left = n_phys  # Plant.advance: split at the disturbance's hold boundaries
+        while n_left > 0:
+            j = t_us // hold_us
+            n = ((j + 1) * hold_us - t_us) // dt_us
+            if n > n_left:
+                n = n_left
+            integrate_cmd_into(x, cmd, forces[j], torques[j], P, dt_phys, n, ground_z, ground_on, x)
+            t_us += n * dt_us
+            n_left -= n
+        if k % 25 == 0:
+            d2 = 0.0
+            for i in range(3):
+                d2 += (x[i] - p_ref[k, i]) ** 2
+            if not (np.sqrt(d2) <= divergence_m):  # NaN fails too
+                return k, True, t_us
+    return k1 - 1, False, t_us
+
+
+def _fly_compiled(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, progress, k_e, r_dc, v_max):
+    """:func:`_fly_stepwise` through :func:`_fly_span`; the plant object is left at t = 0."""
+    n = len(t_grid)
+    code, g, nom, st, dt = ctrl.kernel_inputs()
+    n_phys = plant.steps_for(dt)
+    ctrl_us = n_phys * plant.dt_usec
+    hold_us = plant.disturbance.hold_usec
+    forces, torques = plant.disturbance.samples_from_start((max(n, 1) * ctrl_us - 1) // hold_us + 1)
+    x = plant.x.copy()
+    power = np.empty(n)
+    log = np.zeros(((n + log_every - 1) // log_every, _LOG_WIDTH))
+    att = np.full(4, np.nan)  # no external attitude setpoint: the paper's cascade
+    st_next = np.empty_like(st)
+    show = kind not in ("pid", "se3")  # the kinds with estimates η̂, ζ̂ (Eqs. 24, 52)
+    t_us, k, diverged = 0, -1, False
+    for k0 in range(0, n, _SPAN_STEPS):
+        if progress is not None:
+            progress(k0 / n)
+        k, diverged, t_us = _fly_span(
+            k0, min(n, k0 + _SPAN_STEPS), code, g, nom, st, st_next, dt, att, p_ref, x, plant.P, plant.dt_s,
+            plant.dt_usec, n_phys, t_us, hold_us, forces, torques, plant.ground_z_ned_m,
+            plant.ground_on, v_max, k_e, r_dc, log_every, show, divergence_m, power, log,
+        )
+        if diverged:
+            break
+    rows = log[: k // log_every + 1]
+    arr, col = {}, 0
+    for name, w in _LOG_COLUMNS:
+        arr[name] = rows[:, col] if w == 1 else rows[:, col:col + w]
+        col += w
+    return arr, power, k, diverged
 
 
 def plant_param(plant: Plant, what: str) -> float:

@@ -79,10 +79,7 @@ class HeldGaussianDisturbance:
         while time_usec >= self.next_draw_usec:
             i = self._row
             if i == len(self._forces):
-                z = self.rng.standard_normal((BLOCK_HOLDS, 6))
-                # Elementwise as per sample: the same float64 values as one period at a time.
-                self._forces = self.force_sigma_n * z[:, 0:3] + self.wind_force_ned_n  # d_t (+ wind), Eq. (10)
-                self._torques = self.torque_sigma_nm * z[:, 3:6]  # d_r, Eq. (11)
+                self._draw(1)
                 i = 0
             self.force_ned_n = self._forces[i]  # rows of a block that is never written again
             if self.gust_ned_n is not None:
@@ -90,6 +87,27 @@ class HeldGaussianDisturbance:
             self.torque_frd_nm = self._torques[i]
             self._row = i + 1
             self.next_draw_usec += self.hold_usec
+
+    def _draw(self, blocks: int) -> None:
+        """The next ``blocks`` × BLOCK_HOLDS samples become the drawn table (one draw: the same numbers as one
+        block at a time)."""
+        z = self.rng.standard_normal((blocks * BLOCK_HOLDS, 6))
+        # Elementwise as per sample: the same float64 values as one period at a time.
+        self._forces = self.force_sigma_n * z[:, 0:3] + self.wind_force_ned_n  # d_t (+ wind), Eq. (10)
+        self._torques = self.torque_sigma_nm * z[:, 3:6]  # d_r, Eq. (11)
+
+    def samples_from_start(self, n_holds: int) -> tuple[np.ndarray, np.ndarray]:
+        """(forces, torques), one row per hold period 0..n_holds-1: what :meth:`update` will hold, drawn ahead now
+        in the same order (update then holds these rows). Only while the first period is held and without a
+        gust (a compiled loop that indexes the rows itself)."""
+        if self.next_draw_usec != self.hold_usec or self._row != 1 or self.gust_ned_n is not None:
+            raise RuntimeError("samples_from_start needs a fresh disturbance (first period held, no gust)")
+        first_f, first_t = self._forces, self._torques
+        if n_holds > len(first_f):
+            self._draw(-(-(n_holds - len(first_f)) // BLOCK_HOLDS))
+            self._forces = np.concatenate((first_f, self._forces))
+            self._torques = np.concatenate((first_t, self._torques))
+        return self._forces[:n_holds], self._torques[:n_holds]
 
     def set_gust(self, force_ned_n) -> None:
         """A gust force (N, NED) added to the held force from now on; None ends it (the sequence of draws is

@@ -367,7 +367,8 @@ class Plant:
     def landed(self) -> bool:
         return self.ground_on and self.x[2] >= self.ground_z_ned_m
 
-    def _steps_for(self, duration_s) -> int:
+    def steps_for(self, duration_s) -> int:
+        """Physics steps in ``duration_s`` (ValueError unless a non-negative multiple of the physics step)."""
         us = usec_from_s(duration_s, "advance duration")
         if us < 0 or us % self.dt_usec:
             raise ValueError(
@@ -383,7 +384,7 @@ class Plant:
         """Integrate ``duration_s`` (a multiple of the physics step) with motor commands 0..1 held."""
         n_left = self._steps_of.get(duration_s)
         if n_left is None:
-            n_left = self._steps_for(duration_s)
+            n_left = self.steps_for(duration_s)
         c = motor_cmd_01
         if type(c) is np.ndarray and c.dtype == np.float64 and c.shape == (4,):  # fast path, no conversion
             cmd = c.copy()

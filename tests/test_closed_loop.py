@@ -6,6 +6,7 @@ import pytest
 
 from quadsil_common.metrics import tracking_metrics
 from quadsil_lab.closed_loop import reference_table, run_case, wire_motor_cmd
+from simulator.scenario import load_scenario
 
 SHORT_S = 50.0  # the first leg and the first corner of case 2 (x forward 20 m, then up)
 
@@ -28,6 +29,48 @@ def test_default_presets_track_case2_within_bounds(kind, rms_max_m, max_max_m, a
     # the vehicle really went along the square: 20 m north, then climbing
     assert r.log["p"][-1][0] == pytest.approx(20.0, abs=0.5)
     assert r.log["p"][-1][2] < -4.0
+
+
+# The compiled loop against the step-by-step one (Plant.advance + Controller.step): a second implementation of
+# the same flight, so every logged value and every metric must be equal to the bit, for every kind, airborne and
+# landed (the ground plane), with wind and payload mismatch, and through a divergence.
+@pytest.mark.parametrize("kind", ["adaptive", "nonadaptive", "pid", "se3"])
+@pytest.mark.parametrize("scenario", ["paper", "ground", "payload_wind"])
+def test_compiled_loop_is_the_stepwise_loop_bit_for_bit(kind, scenario):
+    kw = dict(duration_s=6.0, seed=11, log_every=3)
+    a = run_case("case2", kind, "default", scenario, compiled=True, **kw)
+    b = run_case("case2", kind, "default", scenario, compiled=False, **kw)
+    assert a.log.keys() == b.log.keys()
+    for key in a.log:
+        np.testing.assert_array_equal(a.log[key], b.log[key], err_msg=key)
+    assert a.metrics == b.metrics and a.sim_s == b.sim_s == 6.0
+    assert len(a.log["p"]) == 500  # ceil(1500 steps / 3)
+    assert np.ptp(a.log["p"][:, 0]) > 1.0  # it flew (case 2's first leg), not a vehicle at rest
+
+
+def test_compiled_loop_diverges_where_the_stepwise_loop_does():
+    """The paper's adaptive gains diverge (docs/paper.md): both loops stop at the same check, 30–80 s in."""
+    kw = dict(duration_s=80.0, seed=0)
+    a = run_case("case2", "adaptive", "paper", "paper", compiled=True, **kw)
+    b = run_case("case2", "adaptive", "paper", "paper", compiled=False, **kw)
+    assert a.diverged and b.diverged
+    assert a.sim_s == b.sim_s and 30.0 < a.sim_s < 80.0
+    np.testing.assert_array_equal(a.log["p"], b.log["p"])
+
+
+def test_scheduled_events_take_the_stepwise_loop():
+    sc = load_scenario("motor_failure")
+    assert sc.events
+    with pytest.raises(ValueError, match="scheduled events"):
+        run_case("case2", "adaptive", "default", sc, duration_s=1.0, compiled=True)
+    r = run_case("case2", "adaptive", "default", sc, duration_s=1.0)  # default: the stepwise loop, no error
+    assert r.sim_s == 1.0
+
+
+def test_progress_is_reported_between_compiled_spans():
+    seen = []
+    run_case("case2", "pid", "default", "paper", duration_s=12.0, progress=seen.append)
+    assert seen == [0.0, 1250 / 3000, 2500 / 3000]  # one call per 1250-step span (5 s at 250 Hz)
 
 
 def test_same_seed_same_flight_other_seed_other_flight():

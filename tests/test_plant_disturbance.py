@@ -101,3 +101,37 @@ def test_plant_hovers_without_disturbances():
     truth = plant.truth()
     np.testing.assert_allclose(truth.specific_force_frd_m_s2, [0, 0, -9.81], atol=1e-9)
     assert not truth.landed and truth.time_usec == 5_000_000
+
+
+@pytest.mark.parametrize("n_holds", [1, 63, 64, 65, 200])
+def test_samples_drawn_ahead_are_what_update_holds_period_by_period(n_holds):
+    """The compiled closed loop indexes the rows itself: they must be the very samples update() holds, and
+    update() must go on from them (the same Generator stream, nothing drawn twice)."""
+    def fresh():
+        return HeldGaussianDisturbance(np.random.default_rng(5), 0.1, 0.2, 0.01, (1.0, 0.5, 0.0))
+
+    ref = fresh()
+    hold = ref.hold_usec
+    want_f, want_t = [], []
+    for j in range(n_holds + 70):
+        ref.update(j * hold)
+        want_f.append(ref.force_ned_n.copy())
+        want_t.append(ref.torque_frd_nm.copy())
+    d = fresh()
+    d.update(0)
+    f, t = d.samples_from_start(n_holds)
+    assert f.shape == t.shape == (n_holds, 3)
+    np.testing.assert_array_equal(f, np.array(want_f[:n_holds]))
+    np.testing.assert_array_equal(t, np.array(want_t[:n_holds]))
+    for j in range(1, n_holds + 70):  # and update() holds the same rows, then draws on
+        d.update(j * hold)
+        np.testing.assert_array_equal(d.force_ned_n, want_f[j])
+        np.testing.assert_array_equal(d.torque_frd_nm, want_t[j])
+
+
+def test_samples_from_start_refuse_a_disturbance_already_running():
+    d = HeldGaussianDisturbance(np.random.default_rng(5))
+    d.update(0)
+    d.update(d.hold_usec)
+    with pytest.raises(RuntimeError, match="fresh disturbance"):
+        d.samples_from_start(10)

@@ -481,6 +481,11 @@ class Controller:
         self._out = out
         return Command(out[O_CMD:O_CMD + 4], float(out[O_T]), out[O_TAU:O_TAU + 3], out[O_EULD:O_EULD + 3])
 
+    def kernel_inputs(self) -> tuple:
+        """(kind code, gains vector, nominal vector, a copy of the state, dt_s): what a compiled caller passes to
+        :func:`control_step_into` to take the same steps as :meth:`step` (quadsil_lab's closed loop)."""
+        return self._code, self._g, self._nom, self._st.copy(), self.dt_s
+
     # --- inspection ---
     @property
     def state(self) -> np.ndarray:
