@@ -20,11 +20,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot import trajectories
-from autopilot.control.controller import O_CMD, O_ETA, O_EULD, O_SIZE, O_T, O_TAU, O_ZETA, control_step_into, \
-    make_controller
+from autopilot.control.controller import (
+    O_CMD,
+    O_ETA,
+    O_EULD,
+    O_SIZE,
+    O_T,
+    O_TAU,
+    O_ZETA,
+    control_step_into,
+    make_controller,
+)
 from autopilot.control.host import hover_rotor_rad_s
 from autopilot.control.types import Reference
-from autopilot.state_source import measurement_rows_into, measurement_from_odometry
+from autopilot.state_source import measurement_from_odometry, measurement_rows_into
 from quadsil_common.metrics import TrackingMetrics, tracking_metrics
 from quadsil_lab._jit import jit
 from simulator.dynamics import integrate_cmd_into
@@ -47,7 +56,8 @@ def wire_motor_cmd(motor_cmd: np.ndarray) -> np.ndarray:
 
 @jit
 def motor_power_w(volts, omega_r, k_e: float, r_dc: float) -> float:
-    """Σ electrical power of the four motors, W: V_i (V_i − k_e ω_i) / R (Eq. 12's armature current times its voltage)."""
+    """Σ electrical power of the four motors, W: V_i (V_i − k_e ω_i) / R (Eq. 12's armature current times its
+    voltage), summed in motor order (as the equivalence test's numpy sum over a row)."""
     s = 0.0
     for i in range(4):
         s += volts[i] * (volts[i] - k_e * omega_r[i])
