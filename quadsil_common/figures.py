@@ -85,6 +85,18 @@ def error_panels(curves: list[tuple[np.ndarray, np.ndarray, str]], axes: tuple[s
     return fig
 
 
+def moving_mean(t: np.ndarray, y: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) averaged over a centred window of ``window_s`` (the samples' own spacing); only full windows."""
+    if len(t) < 2:
+        return t, y
+    w = max(1, int(round(window_s / float(np.median(np.diff(t))))))
+    if w > len(y):
+        return t[:0], y[:0]
+    ym = np.convolve(y, np.ones(w) / w, mode="valid")
+    start = (w - 1) // 2
+    return t[start:start + len(ym)], ym
+
+
 def paper_figures(runs: list, out_dir: Path, tag: str) -> list[Path]:
     """Write the five figures for runs of one case (same preset/scenario); returns the paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -108,16 +120,20 @@ def paper_figures(runs: list, out_dir: Path, tag: str) -> list[Path]:
     att = [(r.log["t_s"], np.degrees(wrap_pi(r.log["euler"] - r.log["euler_d"])), r.kind) for r in runs]
     save(error_panels(att, ATT_AXES, "deg", f"{case}: attitude tracking error ({tag})"), 2, "att_err")
 
-    # adaptive estimates (Figs. 8 / 13)
+    # adaptive estimates (Figs. 8 / 13), against the true lumped η and ζ where the log has them (the offline loop)
     fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for r in runs:
         if r.kind != "adaptive":
             continue
+        t = r.log["t_s"]
         for i, c in enumerate(("x", "y", "z")):
-            axs[0].plot(r.log["t_s"], r.log["eta_hat"][:, i], lw=0.9, label=f"η̂_{c}")
-            axs[1].plot(r.log["t_s"], r.log["zeta_hat"][:, i], lw=0.9, label=f"ζ̂_{c}")
-    axs[0].set_ylabel("η̂ [m/s²]")
-    axs[1].set_ylabel("ζ̂ [rad/s²]")
+            for ax, est, true, sym in ((axs[0], "eta_hat", "eta_true", "η"), (axs[1], "zeta_hat", "zeta_true", "ζ")):
+                ax.plot(t, r.log[est][:, i], color=f"C{i}", lw=0.9, label=f"{sym}̂_{c}")
+                if true in r.log and len(r.log[true]):
+                    tm, ym = moving_mean(t, r.log[true][:, i], 1.0)
+                    ax.plot(tm, ym, color=f"C{i}", lw=0.8, ls="--", label=f"{sym}_{c} (true, 1 s mean)")
+    axs[0].set_ylabel("η̂, η [m/s²]")
+    axs[1].set_ylabel("ζ̂, ζ [rad/s²]")
     axs[0].legend(fontsize=8)
     axs[1].legend(fontsize=8)
     axs[0].set_title(f"{case}: adaptive estimates, adaptive controller ({tag})")

@@ -27,11 +27,13 @@ from autopilot.control.controller import (
     O_SIZE,
     O_T,
     O_TAU,
+    O_UAPP,
     O_ZETA,
     control_step_into,
     make_controller,
 )
 from autopilot.control.host import hover_rotor_rad_s
+from autopilot.control.nominal import N_IX
 from autopilot.control.types import Reference
 from autopilot.state_source import measurement_from_odometry, measurement_rows_into
 from quadsil_common.metrics import TrackingMetrics, tracking_metrics
@@ -64,6 +66,29 @@ def motor_power_w(volts, omega_r, k_e: float, r_dc: float) -> float:
     return s / r_dc
 
 
+@jit
+def lumped_truth_into(v0, v1, w0, w1, u_applied, torque_nm, inertia, dt_s: float, out) -> None:
+    """The true lumped uncertainties over one control period, as the paper defines them, into ``out`` (6,):
+
+    - η (Eq. 16, ``v̇ = u + η``): the plant's mean acceleration over the period, (v1 − v0)/dt, minus the virtual
+      control the step applied, ``u = g e3 − (T/m) R_d e3`` (``u_applied``, after the tilt limit); NED, m/s².
+    - ζ (Eq. 17, ``Ω̇ = Γ(Ω) + ū + ζ``): (Ω1 − Ω0)/dt minus ``Γ(Ω0) = −I⁻¹(Ω0 × I Ω0)`` and ``ū = I⁻¹τ``, with the
+      controller's nominal inertia I and its commanded torque τ (so motor lag, saturation and the unknown
+      inertia all land in ζ, as they do for the estimate ζ̂); body FRD, rad/s².
+
+    v0, w0: the true velocity and body rates at the step; v1, w1: one control period later."""
+    for i in range(3):
+        out[i] = (v1[i] - v0[i]) / dt_s - u_applied[i]
+    ix, iy, iz = inertia[0], inertia[1], inertia[2]
+    p, q, r = w0[0], w0[1], w0[2]
+    gamma0 = -(q * r * (iz - iy)) / ix  # −I⁻¹(Ω × IΩ), row by row for a diagonal I
+    gamma1 = -(r * p * (ix - iz)) / iy
+    gamma2 = -(p * q * (iy - ix)) / iz
+    out[3] = (w1[0] - w0[0]) / dt_s - gamma0 - torque_nm[0] / ix
+    out[4] = (w1[1] - w0[1]) / dt_s - gamma1 - torque_nm[1] / iy
+    out[5] = (w1[2] - w0[2]) / dt_s - gamma2 - torque_nm[2] / iz
+
+
 @dataclass
 class RunLog:
     """Samples at the log rate; arrays with one row per sample."""
@@ -75,6 +100,8 @@ class RunLog:
     euler_d: list = field(default_factory=list)
     eta_hat: list = field(default_factory=list)
     zeta_hat: list = field(default_factory=list)
+    eta_true: list = field(default_factory=list)
+    zeta_true: list = field(default_factory=list)
     thrust_n: list = field(default_factory=list)
     torque_nm: list = field(default_factory=list)
     volts: list = field(default_factory=list)
@@ -176,6 +203,7 @@ def _fly_stepwise(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, pro
     log = RunLog()
     power = np.empty(n)
     diverged = False
+    inertia = ctrl.kernel_inputs()[2][N_IX:N_IX + 3]
     for k in range(n):
         ref = Reference(p_ref[k], 0.0)
         meas = measurement_of(plant.x)
@@ -200,7 +228,14 @@ def _fly_stepwise(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, pro
             log.rotor_rad_s.append(omega_r.copy())
             if progress is not None and k % (log_every * 250) == 0:
                 progress(k / n)
+        x0 = plant.x
         plant.advance(applied, dt)
+        if k % log_every == 0:  # η, ζ over this control period (the plant replaces x, never changes it in place)
+            truth = np.empty(6)
+            lumped_truth_into(x0[3:6], plant.x[3:6], x0[10:13], plant.x[10:13], it["u_applied_m_s2"],
+                              cmd.torque_nm, inertia, dt, truth)
+            log.eta_true.append(truth[0:3])
+            log.zeta_true.append(truth[3:6])
         if k % 25 == 0 and not (np.linalg.norm(plant.x[0:3] - p_ref[k]) <= divergence_m):  # NaN fails too
             diverged = True
             break
@@ -209,7 +244,8 @@ def _fly_stepwise(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, pro
 
 # the compiled loop's log: one float64 table, these columns in RunLog's order
 _LOG_COLUMNS = (("t_s", 1), ("p", 3), ("p_d", 3), ("euler", 3), ("euler_d", 3), ("eta_hat", 3), ("zeta_hat", 3),
-                ("thrust_n", 1), ("torque_nm", 3), ("volts", 4), ("rotor_rad_s", 4))
+                ("eta_true", 3), ("zeta_true", 3), ("thrust_n", 1), ("torque_nm", 3), ("volts", 4),
+                ("rotor_rad_s", 4))
 _LOG_WIDTH = sum(w for _, w in _LOG_COLUMNS)
 _SPAN_STEPS = 1250  # control steps per compiled call (5 s at 250 Hz): the progress callback runs between calls
 
@@ -228,6 +264,9 @@ def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_p
     cmd = np.empty(4)
     volts = np.empty(4)
     omega = np.empty(4)
+    v0 = np.empty(3)
+    w0 = np.empty(3)
+    truth = np.empty(6)
     for k in range(k0, k1):
         for i in range(3):  # ODOMETRY's order: x y z, q w x y z, vx vy vz, rates
             src[i] = np.float32(x[i])
@@ -257,11 +296,13 @@ def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_p
                 row[10 + i] = out[O_EULD + i]
                 row[13 + i] = out[O_ETA + i] if show_estimates else 0.0
                 row[16 + i] = out[O_ZETA + i] if show_estimates else 0.0
-                row[20 + i] = out[O_TAU + i]
-            row[19] = out[O_T]
+                row[26 + i] = out[O_TAU + i]
+                v0[i] = x[3 + i]
+                w0[i] = x[10 + i]
+            row[25] = out[O_T]
             for i in range(4):
-                row[23 + i] = volts[i]
-                row[27 + i] = omega[i]
+                row[29 + i] = volts[i]
+                row[33 + i] = omega[i]
         n_left = n_phys  # Plant.advance: split at the disturbance's hold boundaries
         while n_left > 0:
             j = t_us // hold_us
@@ -271,6 +312,12 @@ def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_p
             integrate_cmd_into(x, cmd, forces[j], torques[j], P, dt_phys, n, ground_z, ground_on, x)
             t_us += n * dt_us
             n_left -= n
+        if k % log_every == 0:  # η, ζ over this control period (columns 19..24)
+            row = log[k // log_every]
+            lumped_truth_into(v0, x[3:6], w0, x[10:13], out[O_UAPP:O_UAPP + 3], out[O_TAU:O_TAU + 3],
+                              nom[N_IX:N_IX + 3], dt_ctrl, truth)
+            for i in range(6):
+                row[19 + i] = truth[i]
         if k % 25 == 0:
             d2 = 0.0
             for i in range(3):

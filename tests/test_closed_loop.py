@@ -130,6 +130,33 @@ def test_the_adaptive_estimates_are_logged_not_zeros():
     assert np.abs(r.log["eta_hat"]).max() > 0.114 / 1.5 and np.abs(r.log["zeta_hat"]).max() > 32.0 / 1.5
 
 
+def test_true_lumped_terms_in_a_hover_are_what_the_autopilot_does_not_know():
+    """Figs. 8/13's truth, against an analytic oracle. In a steady hover of the payload_wind vehicle (mass 1.3×,
+    inertia 1.2× Table 2, wind (1.0, 0.5, 0) N) the mean acceleration is zero, so Eq. 16 gives
+    η = −u = (m/m_nom − 1) g e3 + F_wind/m_nom = (1.176, 0.588, 2.943) m/s² NED, and the converged η̂ must be
+    there too. ζ (Eq. 17) has zero mean in a hover (no steady torque) and its spread is the paper's torque
+    disturbance seen through the true inertia, σ_τ/I."""
+    sc = load_scenario("payload_wind")
+    n = 40 * 250
+    r = run_case("case2", "adaptive", "default", sc, duration_s=40.0, seed=3, reference=np.zeros((n, 3)))
+    late = r.log["t_s"] >= 20.0  # after the adaptation (η̂ starts at 0)
+    m_nom, g = 0.85, 9.81  # Table 2, the autopilot's nominal model
+    oracle = np.array([1.0 / m_nom, 0.5 / m_nom, (sc.vehicle.m_kg / m_nom - 1.0) * g])
+    eta = r.log["eta_true"][late]
+    # measured (seed 3): mean (1.1757, 0.5949, 2.9673), within 1.1 % of the oracle (the attitude's jitter
+    # shortens the thrust's vertical part a little); bound 1.5x that
+    np.testing.assert_allclose(eta.mean(axis=0), oracle, rtol=0.017)
+    # the estimate: measured mean (1.1577, 0.5798, 2.9587), within 2.5 % of the true mean; bound 1.5x
+    np.testing.assert_allclose(r.log["eta_hat"][late].mean(axis=0), eta.mean(axis=0), rtol=0.038)
+    zeta = r.log["zeta_true"][late]
+    se = zeta.std(axis=0) / np.sqrt(len(zeta))  # the samples are ~independent (held 10 ms, logged every 20 ms)
+    assert (np.abs(zeta.mean(axis=0)) < 3.0 * se).all()
+    inertia = np.array([sc.vehicle.ix_kg_m2, sc.vehicle.iy_kg_m2, sc.vehicle.iz_kg_m2])
+    ratio = zeta.std(axis=0) / (sc.torque_sigma_nm / inertia)
+    # measured 1.12, 1.13, 0.99 (roll and pitch add the controller's reaction to the noise); bounds around them
+    assert ((ratio > 0.9) & (ratio < 1.2)).all(), ratio
+
+
 # ---- quadsil tune: the optimizers' budget and the held-out rule, on a stand-in cost (no flights) ----
 
 def _bowl(target_scale):
