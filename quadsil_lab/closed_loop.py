@@ -7,8 +7,9 @@ over MAVLink.
 
 Two implementations of that loop, which take the same float64 steps: a compiled one (:func:`_fly_span`, one call
 per few seconds of flight: the plant's RK4, the state source and the controller kernels, called from machine code)
-for scenarios without scheduled events, and the step-by-step Python one through ``Plant`` and ``Controller``, which
-also applies faults, payload changes and gusts. ``tests/test_closed_loop.py`` holds them bit-identical.
+for scenarios whose only scheduled events are gusts (the Monte Carlo's), and the step-by-step Python one through
+``Plant`` and ``Controller``, which also applies faults and payload changes. ``tests/test_closed_loop.py`` holds
+them bit-identical.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from autopilot.state_source import measurement_from_odometry, measurement_rows_i
 from quadsil_common.metrics import TrackingMetrics, tracking_metrics
 from quadsil_lab._jit import jit
 from simulator.dynamics import integrate_cmd_into
+from simulator.faults import GustEvent
 from simulator.scenario import Plant, Scenario, load_scenario
 
 CONTROL_RATE_HZ = 250.0
@@ -160,8 +162,8 @@ def run_case(
 ) -> RunResult:
     """Fly ``case``'s P_d(t) with one controller; metrics over the whole run (the rectangle's legs).
 
-    ``compiled``: None (default) takes the compiled loop unless the scenario schedules events; False forces the
-    step-by-step loop (the same flight, bit for bit; slower)."""
+    ``compiled``: None (default) takes the compiled loop unless the scenario schedules faults or payload
+    changes; False forces the step-by-step loop (the same flight, bit for bit; slower)."""
     sc = resolve_scenario(scenario, seed)
     plant = Plant(sc)
     dt = 1.0 / control_rate_hz
@@ -179,10 +181,11 @@ def run_case(
     k_e = plant_param(plant, "k_e")
     r_dc = plant_param(plant, "r_dc")
     v_max = plant_param(plant, "v_max")
+    only_gusts = all(isinstance(e, GustEvent) for e in sc.events)
     if compiled is None:
-        compiled = not sc.events  # faults, payload changes and gusts are applied by the Plant, step by step
-    elif compiled and sc.events:
-        raise ValueError("the compiled loop does not apply scheduled events; use compiled=False")
+        compiled = only_gusts  # faults and payload changes are applied by the Plant, step by step
+    elif compiled and not only_gusts:
+        raise ValueError("the compiled loop applies no scheduled faults or payload changes; use compiled=False")
     fly = _fly_compiled if compiled else _fly_stepwise
     t0 = time.perf_counter()
     arr, power, k, diverged = fly(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, progress,
@@ -252,12 +255,13 @@ _SPAN_STEPS = 1250  # control steps per compiled call (5 s at 250 Hz): the progr
 
 @jit
 def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_phys, dt_us, n_phys, t_us, hold_us,
-              forces, torques, ground_z, ground_on, v_max, k_e, r_dc, log_every, show_estimates, divergence_m,
-              power, log):
+              forces, torques, gust, gust_on, ground_z, ground_on, v_max, k_e, r_dc, log_every, show_estimates,
+              divergence_m, power, log):
     """Control steps k0..k1-1 of :func:`_fly_stepwise`, the same arithmetic in one call: the float32 ODOMETRY
     measurement (state_source), one controller step (Eqs. 16–52), the wire's float32 motor command, the plant's
     RK4 (Eqs. 1–15, 53–54) over the control period with the disturbance held per hold period (rows of
-    forces/torques). Updates x, st, power and log in place; returns (last k, diverged, t_us)."""
+    forces/torques), plus ``gust[k]`` where ``gust_on[k]`` (the scheduled gusts' sum during step k, added as
+    the Plant adds it). Updates x, st, power and log in place; returns (last k, diverged, t_us)."""
     src = np.empty(13)
     m = np.empty((4, 3))
     out = np.empty(O_SIZE)
@@ -267,6 +271,7 @@ def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_p
     v0 = np.empty(3)
     w0 = np.empty(3)
     truth = np.empty(6)
+    f_ext = np.empty(3)
     for k in range(k0, k1):
         for i in range(3):  # ODOMETRY's order: x y z, q w x y z, vx vy vz, rates
             src[i] = np.float32(x[i])
@@ -309,7 +314,12 @@ def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_p
             n = ((j + 1) * hold_us - t_us) // dt_us
             if n > n_left:
                 n = n_left
-            integrate_cmd_into(x, cmd, forces[j], torques[j], P, dt_phys, n, ground_z, ground_on, x)
+            if gust_on[k]:
+                for i in range(3):
+                    f_ext[i] = forces[j, i] + gust[k, i]
+                integrate_cmd_into(x, cmd, f_ext, torques[j], P, dt_phys, n, ground_z, ground_on, x)
+            else:
+                integrate_cmd_into(x, cmd, forces[j], torques[j], P, dt_phys, n, ground_z, ground_on, x)
             t_us += n * dt_us
             n_left -= n
         if k % log_every == 0:  # η, ζ over this control period (columns 19..24)
@@ -327,6 +337,22 @@ def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_p
     return k1 - 1, False, t_us
 
 
+def _gust_schedule(plant: Plant, n: int, ctrl_us: int) -> tuple[np.ndarray, np.ndarray]:
+    """The gust force (N, NED) during each control step and whether one blows: the plant's own event schedule run
+    at the step boundaries where Plant.advance runs it (simulator.faults; gust events only)."""
+    gust = np.zeros((n, 3))
+    on = np.zeros(n, dtype=np.bool_)
+    faults, dist = plant.faults, plant.disturbance
+    for k in range(n):
+        t = k * ctrl_us
+        if t >= faults.next_usec:
+            faults.apply_due(t)
+        if dist.gust_ned_n is not None:
+            gust[k] = dist.gust_ned_n
+            on[k] = True
+    return gust, on
+
+
 def _fly_compiled(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, progress, k_e, r_dc, v_max):
     """:func:`_fly_stepwise` through :func:`_fly_span`; the plant object is left at t = 0."""
     n = len(t_grid)
@@ -339,6 +365,7 @@ def _fly_compiled(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, pro
     power = np.empty(n)
     log = np.zeros(((n + log_every - 1) // log_every, _LOG_WIDTH))
     att = np.full(4, np.nan)  # no external attitude setpoint: the paper's cascade
+    gust, gust_on = _gust_schedule(plant, n, ctrl_us)
     st_next = np.empty_like(st)
     show = kind not in ("pid", "se3")  # the kinds with estimates η̂, ζ̂ (Eqs. 24, 52)
     t_us, k, diverged = 0, -1, False
@@ -347,7 +374,7 @@ def _fly_compiled(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, pro
             progress(k0 / n)
         k, diverged, t_us = _fly_span(
             k0, min(n, k0 + _SPAN_STEPS), code, g, nom, st, st_next, dt, att, p_ref, x, plant.P, plant.dt_s,
-            plant.dt_usec, n_phys, t_us, hold_us, forces, torques, plant.ground_z_ned_m,
+            plant.dt_usec, n_phys, t_us, hold_us, forces, torques, gust, gust_on, plant.ground_z_ned_m,
             plant.ground_on, v_max, k_e, r_dc, log_every, show, divergence_m, power, log,
         )
         if diverged:

@@ -1,11 +1,14 @@
 """The in-process closed loop (real plant + real controllers): seeded, shortened case-study runs with tracking
 bounds per controller, determinism, and the paper-preset finding documented in docs/paper.md."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from quadsil_common.metrics import tracking_metrics
 from quadsil_lab.closed_loop import reference_table, run_case, wire_motor_cmd
+from simulator.faults import GustEvent
 from simulator.scenario import load_scenario
 
 SHORT_S = 50.0  # the first leg and the first corner of case 2 (x forward 20 m, then up)
@@ -58,10 +61,29 @@ def test_compiled_loop_diverges_where_the_stepwise_loop_does():
     np.testing.assert_array_equal(a.log["p"], b.log["p"])
 
 
+def test_compiled_loop_applies_gusts_as_the_plant_does():
+    """Gusts are the Monte Carlo's events: the compiled loop applies them from the plant's own schedule. Overlapping
+    gusts, one from t = 0, one starting inside a disturbance hold period (t = 0.012 s: control step 3, 2 ms after
+    a hold boundary), one ending on a hold boundary: the same flight to the bit as Plant.advance flies it."""
+    sc = dataclasses.replace(load_scenario("paper"), events=(
+        GustEvent(0.0, (0.5, 0.0, 0.0), 1.0),
+        GustEvent(0.012, (0.0, -0.8, 0.3), 2.0),
+        GustEvent(1.5, (1.2, 0.4, 0.0), 2.5),
+    ))
+    kw = dict(duration_s=5.0, seed=4, log_every=1)
+    a = run_case("case2", "adaptive", "default", sc, compiled=True, **kw)
+    b = run_case("case2", "adaptive", "default", sc, compiled=False, **kw)
+    for key in a.log:
+        np.testing.assert_array_equal(a.log[key], b.log[key], err_msg=key)
+    assert a.metrics == b.metrics
+    calm = run_case("case2", "adaptive", "default", "paper", **kw)
+    assert np.abs(a.log["p"] - calm.log["p"]).max() > 1e-3  # the gusts moved the vehicle
+
+
 def test_scheduled_events_take_the_stepwise_loop():
     sc = load_scenario("motor_failure")
     assert sc.events
-    with pytest.raises(ValueError, match="scheduled events"):
+    with pytest.raises(ValueError, match="no scheduled faults or payload"):
         run_case("case2", "adaptive", "default", sc, duration_s=1.0, compiled=True)
     r = run_case("case2", "adaptive", "default", sc, duration_s=1.0)  # default: the stepwise loop, no error
     assert r.sim_s == 1.0
