@@ -9,18 +9,21 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import logging
 import math
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from autopilot.control import KINDS
 from autopilot.trajectories import CASES
 from quadsil_common.cli_logging import add_verbosity, setup_logging, show_progress
 from quadsil_lab.closed_loop import run_case
+from simulator.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -127,44 +130,82 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
 
 
 # Evidence for the gap between the paper's gains and its claims: start from the `paper` adaptive preset and change
-# one thing at a time (then all together) on case study 2.
+# one thing at a time (then all together) on case study 2. A row is (label, parameter overrides, scenario
+# changes); the last rows separate the paper's assumptions from quadsil's additions: the disturbance (off, or its
+# hold period, which the paper does not give and which scales the noise's low-frequency power) and a fast ζ̂.
+_BS = {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0}
+_TD = {"TD_R_ATT": 400.0, "TD_R_RATE": 2000.0}
 ABLATION = (
-    ("paper preset as published", {}),
-    ("+ motor-lag compensation (MOT_LAG_COMP=1)", {"MOT_LAG_COMP": 1}),
-    ("+ boundary layer (SMC_PHI=0.5)", {"SMC_PHI": 0.5}),
-    ("+ faster filters (TD_R_ATT=400, TD_R_RATE=2000)", {"TD_R_ATT": 400.0, "TD_R_RATE": 2000.0}),
-    ("+ K1=8/K2=25 (attitude loop)", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0}),
-    ("+ K1/K2 and faster filters", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0,
-                                    "TD_R_ATT": 400.0, "TD_R_RATE": 2000.0}),
-    ("+ K1/K2, faster filters, motor-lag compensation", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0,
-                                                         "BS_K2_Y": 8.0, "TD_R_ATT": 400.0, "TD_R_RATE": 2000.0,
-                                                         "MOT_LAG_COMP": 1}),
-    ("+ K1/K2 and motor-lag compensation", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0,
-                                            "MOT_LAG_COMP": 1}),
-    ("+ all of the above", {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0, "MOT_LAG_COMP": 1,
-                            "SMC_PHI": 0.5, "TD_R_ATT": 400.0, "TD_R_RATE": 2000.0}),
+    ("paper preset as published", {}, {}),
+    ("+ motor-lag compensation (MOT_LAG_COMP=1)", {"MOT_LAG_COMP": 1}, {}),
+    ("+ boundary layer (SMC_PHI=0.5)", {"SMC_PHI": 0.5}, {}),
+    ("+ faster filters (TD_R_ATT=400, TD_R_RATE=2000)", _TD, {}),
+    ("+ K1=8/K2=25 (attitude loop)", _BS, {}),
+    ("+ K1/K2 and faster filters", {**_BS, **_TD}, {}),
+    ("+ K1/K2, faster filters, motor-lag compensation", {**_BS, **_TD, "MOT_LAG_COMP": 1}, {}),
+    ("+ K1/K2 and motor-lag compensation", {**_BS, "MOT_LAG_COMP": 1}, {}),
+    ("+ all of the above", {**_BS, **_TD, "MOT_LAG_COMP": 1, "SMC_PHI": 0.5}, {}),
+    ("+ T_zeta = 1 (BS_T_ZETA, 100x the paper's)", {"BS_T_ZETA": 1.0}, {}),
+    ("no disturbance (d_t = d_r = 0)", {}, {"force_sigma_n": 0.0, "torque_sigma_nm": 0.0}),
+    ("disturbance held 1 ms (quadsil: 10 ms)", {}, {"disturbance_hold_s": 0.001}),
+    ("disturbance held 50 ms", {}, {"disturbance_hold_s": 0.05}),
 )
+
+
+def attitude_error_poles(k1: float, k2: float, drag_over_inertia: float) -> np.ndarray:
+    """Eigenvalues of the backstepping attitude errors (e, z2) of one axis, linearised at hover (W ≈ I, Θ_d
+    constant, the command filter settled so α = 0 and Ω_c = Ω_d = −K1 e, ζ̂ frozen: T_ζ is 0.01).
+
+    Eqs. (33)–(48) give ė = −K1 e + z2 and ż2 = −e − K2 z2 + ζ. The paper treats ζ as an unknown to be estimated;
+    the rotational drag of Eq. (54) is in it, ζ ⊃ −(a7/I_x) Ω with Ω = z2 + Ω_c = z2 − K1 e, so
+    ż2 = (−1 + d K1) e − (K2 + d) z2 with d = a7/I_x. Without drag (d = 0): −K ± 1j for K1 = K2 = K."""
+    d = float(drag_over_inertia)
+    a = np.array([[-k1, 1.0], [-1.0 + d * k1, -(k2 + d)]])
+    return np.sort_complex(np.linalg.eigvals(a))
 
 
 def ablation_main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadsil paper-ablation")
     ap.add_argument("--case", default="case2", choices=CASES)
     ap.add_argument("--duration", type=float, default=160.0)
+    ap.add_argument("--seeds", type=int, default=5, help="disturbance seeds 0..N-1 per row (default 5)")
     add_verbosity(ap)
     a = ap.parse_args(argv)
     setup_logging(a, "quadsil paper-ablation")
-    print(f"{a.case}, adaptive controller, `paper` preset with one change at a time (scenario paper, seed 0)")
-    print(f"{'variant':48s} {'rms_pos_m':>10s} {'max_pos_m':>10s} {'rms_att_deg':>11s}")
-    with tqdm(ABLATION, unit="run", file=sys.stderr, disable=not show_progress(a), dynamic_ncols=True) as bar:
-        for label, ov in bar:
-            r = run_case(a.case, "adaptive", "paper", "paper", duration_s=a.duration, seed=0, overrides=ov)
-            m = r.metrics
-            tail = f"  (diverged at t = {r.sim_s:.1f} s)" if r.diverged else ""
-            bar.write(f"{label:48s} {m.rms_pos_err_m:10.3f} {m.max_pos_err_m:10.3f} {m.rms_att_err_deg:11.2f}{tail}",
-                      file=sys.stdout)
+    if a.seeds < 1 or not (math.isfinite(a.duration) and a.duration > 0):
+        print("quadsil paper-ablation: --seeds must be >= 1 and --duration > 0", file=sys.stderr)
+        return 2
+    from simulator.model import VehicleParams
+
+    v = VehicleParams()
+    d = v.drag_a[6] / v.ix_kg_m2  # a7 / I_x (Eq. 54, roll)
+    print(f"attitude error poles, paper gains K1 = K2 = 0.1 (roll, linearised at hover): with Eq. (54)'s drag "
+          f"a7/I_x = {d:.2f} 1/s: {_poles(attitude_error_poles(0.1, 0.1, d))}; without: "
+          f"{_poles(attitude_error_poles(0.1, 0.1, 0.0))}")
+    print(f"{a.case}, adaptive controller, `paper` preset with one change at a time (scenario paper, seeds "
+          f"0..{a.seeds - 1}; means over the flights that did not diverge)")
+    print(f"{'variant':48s} {'diverged':>12s} {'rms_pos_m':>10s} {'max_pos_m':>10s} {'rms_att_deg':>11s}")
+    base = load_scenario("paper")
+    with tqdm(ABLATION, unit="row", file=sys.stderr, disable=not show_progress(a), dynamic_ncols=True) as bar:
+        for label, ov, changes in bar:
+            sc = dataclasses.replace(base, **changes) if changes else base
+            runs = [run_case(a.case, "adaptive", "paper", sc, duration_s=a.duration, seed=k, overrides=ov)
+                    for k in range(a.seeds)]
+            div = [r for r in runs if r.diverged]
+            ok = [r.metrics for r in runs if not r.diverged]
+            when = f" (t~{np.mean([r.sim_s for r in div]):.0f} s)" if div else ""
+            cols = (f"{np.mean([m.rms_pos_err_m for m in ok]):10.3f} {np.mean([m.max_pos_err_m for m in ok]):10.3f} "
+                    f"{np.mean([m.rms_att_err_deg for m in ok]):11.2f}") if ok else f"{'-':>10s} {'-':>10s} {'-':>11s}"
+            bar.write(f"{label:48s} {f'{len(div)}/{len(runs)}{when}':>12s} {cols}", file=sys.stdout)
     return 0
+
+
+def _poles(p: np.ndarray) -> str:
+    return ", ".join(f"{z.real:.3f}" if abs(z.imag) < 1e-12 else f"{z.real:.3f}{z.imag:+.3f}j" for z in p)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

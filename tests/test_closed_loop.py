@@ -233,3 +233,47 @@ def test_tune_refuses_overlapping_train_and_test_seeds():
 
     with pytest.raises(SystemExit):
         tune.main(["--train-seeds", "1", "2", "--test-seeds", "2", "3"])
+
+
+def test_attitude_error_poles_closed_forms():
+    """Without drag the (e, z2) errors are the paper's −K ± 1j for K1 = K2 = K; with Eq. (54)'s drag the product of
+    the poles stays K1 K2 + 1 and their sum is −(K1 + K2 + d) (the matrix's determinant and trace)."""
+    from quadsil_lab.paper import attitude_error_poles
+
+    np.testing.assert_allclose(attitude_error_poles(0.1, 0.1, 0.0), [-0.1 - 1j, -0.1 + 1j], atol=1e-12)
+    d = 0.1 / 8.1e-3  # a7 / I_x of Table 2 and Eq. (54)
+    p = attitude_error_poles(0.1, 0.1, d)
+    assert np.all(np.abs(p.imag) < 1e-12)  # real: the drag damps the 1 rad/s oscillation away
+    assert np.prod(p).real == pytest.approx(0.1 * 0.1 + 1.0, rel=1e-12)
+    assert np.sum(p).real == pytest.approx(-(0.2 + d), rel=1e-12)
+    assert p[1].real == pytest.approx(-0.081, abs=5e-4)  # the slow pole: a 12 s time constant
+
+
+def test_paper_attitude_loop_decays_at_the_predicted_slow_pole():
+    """The linearisation against the real nonlinear loop: the paper's adaptive gains hold a 0.05 rad roll setpoint
+    (offboard attitude, hover thrust; disturbances off), plant with drag and motors. The roll error must decay
+    monotonically (no 1 rad/s oscillation, which the drag-free analysis predicts) at the slow pole's rate.
+    Measured: −0.0825 1/s over t = 5–15 s against the predicted −0.0810 (1.8 % apart); bound 3 %."""
+    from autopilot.control.controller import make_controller
+    from autopilot.control.host import hover_rotor_rad_s
+    from autopilot.control.types import Reference
+    from quadsil_lab.closed_loop import measurement_of
+    from quadsil_lab.paper import attitude_error_poles
+    from simulator.scenario import Plant
+
+    plant = Plant(dataclasses.replace(load_scenario("paper"), force_sigma_n=0.0, torque_sigma_nm=0.0))
+    ctrl = make_controller("adaptive", preset="paper", dt_s=0.004)
+    ref = Reference(np.zeros(3), 0.0, attitude=np.array([0.05, 0.0, 0.0, 0.85 * 9.81]))
+    ctrl.reset(measurement_of(plant.x), ref, rotor_rad_s=np.full(4, hover_rotor_rad_s(ctrl)))
+    t, err = [], []
+    for k in range(int(15.0 / 0.004)):
+        meas = measurement_of(plant.x)
+        plant.advance(wire_motor_cmd(ctrl.step(meas, ref).motor_cmd), 0.004)
+        t.append(k * 0.004)
+        err.append(meas.euler_rad[0] - 0.05)
+    t, err = np.array(t), np.array(err)
+    late = t >= 5.0
+    assert np.all(err[t >= 1.0] < 0.0)  # one sign from 1 s on: no oscillation
+    slope = np.polyfit(t[late], np.log(-err[late]), 1)[0]
+    slow = attitude_error_poles(0.1, 0.1, 0.1 / 8.1e-3)[1].real
+    assert slope == pytest.approx(slow, rel=0.03)
