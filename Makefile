@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: setup demo test test-fast coverage mutation bench lint paper clean
+.PHONY: setup demo test test-fast test-loaded coverage mutation bench lint paper clean
 
 setup: $(STAMP)
 
@@ -26,6 +26,13 @@ TEST_WORKERS ?= 0
 test: $(STAMP)
 	$(BIN)/python -m quadsil.jit_warm
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+
+# make test with HOG busy processes beside it (default 1; tests/hog.py stops them by pid): a lockstep flight
+# must not depend on the machine's load
+HOG ?= 1
+test-loaded: $(STAMP)
+	$(BIN)/python -m quadsil.jit_warm
+	$(BIN)/python tests/hog.py $(HOG) -- $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 # the in-process tests only (no simulator/autopilot/router processes: the `slow` marker), for a quick edit loop
 test-fast: $(STAMP)
