@@ -441,3 +441,45 @@ def test_geofence_action_texts(act, mode, text):
     texts(c)
     geofence_breach(c, 2.0, Violation(max_dist=True))
     assert c.mode is mode and text in texts(c) and Failsafe.GEOFENCE in c.failsafes
+
+
+def test_battery_exactly_at_bat_emergen_thr_is_an_emergency():
+    """docs/failsafes.md: the emergency acts *at* BAT_EMERGEN_THR. 0.0625 = 1/16 and 4687.5 mAh of 5000 are exact
+    in binary, so the remaining charge equals the threshold bit for bit (dt 0: the step consumes nothing)."""
+    c, store = _flying_with(P.LOW_BAT_RETURN)
+    store.set("BAT_EMERGEN_THR", 0.0625)
+    _drained(c, store, "BAT_CRIT_THR", 2.0)
+    assert c.mode is Mode.RTL and Failsafe.BATTERY_EMERGENCY not in c.failsafes
+    texts(c)
+    c.battery.state.consumed_mah = store["BAT1_CAPACITY"] * (1 - 0.0625)
+    c.update(3.0, 0.0, ground(z=-5.0), [0.5] * 4)
+    assert c.battery.state.remaining == store["BAT_EMERGEN_THR"]
+    assert Failsafe.BATTERY_EMERGENCY in c.failsafes and c.mode is Mode.LAND
+    assert texts(c) == ["Battery emergency: 6% remaining", "Battery emergency: landing"]
+
+
+def test_termination_reports_disarmed_not_unknown(prm):
+    """After flight termination the vehicle is disarmed: False, which telemetry publishes as "armed": false (a
+    None would be JSON null, shown as unknown), and the HEARTBEAT shows FLIGHT_TERMINATION without SAFETY_ARMED."""
+    c = _flying(prm)
+    assert c.terminate(2.0).ok
+    assert c.armed is False and c.terminated
+    assert c.system_status() == M.MAV_STATE_FLIGHT_TERMINATION and not c.base_mode() & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert texts(c) == ["Flight termination active"]
+
+
+def test_no_auto_disarm_while_flying_again_after_a_touchdown(prm):
+    """Landed, still armed, took off again within COM_DISARM_LAND: once in the air the landed-disarm timer does not
+    run (no "Disarming denied" STATUSTEXT every step, the vehicle stays armed)."""
+    c = _flying(prm)
+    c.nav_landing = True
+    trig = prm["LNDMC_TRIG_TIME"]
+    c.update(2.0, 0.004, ground(), [0.1] * 4)
+    c.update(2.0 + trig, 0.004, ground(), [0.1] * 4)
+    assert c.landed and c.armed and c.landed_at_s == 2.0 + trig
+    c.takeoff_started()
+    c.nav_takeoff = False  # climb done
+    texts(c)
+    for t in (2.0 + trig + 1.0, 2.0 + trig + prm["COM_DISARM_LAND"] + 1.0):
+        c.update(t, 0.004, ground(z=-5.0), [0.5] * 4)
+    assert c.armed and c.in_air and texts(c) == []
