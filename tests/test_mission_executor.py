@@ -522,3 +522,49 @@ def test_ardupilot_home_item_at_seq_0_is_skipped_not_flown():
     assert [e.seq for _, e in of_type(events, ItemReached)] == [0, 1, 2]
     assert min(sp.p_ned_m[2] for _, sp in log) == pytest.approx(-5.0)  # climbed by the takeoff item only
     assert state.phase == Phase.COMPLETE
+
+
+# --- what a caller sees at the edges (each of these killed a mutant that survived `make mutation`) ----------------
+
+
+def test_start_past_the_last_item_completes_at_the_last_item():
+    """A start index beyond the plan: nothing to fly, the mission is COMPLETE and MISSION_CURRENT names the last
+    item (not an index the plan does not have)."""
+    plan = [wp(0, 5.0, 0.0, 5.0), wp(1, 10.0, 0.0, 5.0)]
+    state, events = ex.start_mission(0.0, view((0, 0, -5.0)), plan, PARAMS, seq=2)
+    assert MissionComplete() in events and state.phase == Phase.COMPLETE and state.seq == 1
+    assert ex.mission_state(plan, state, True) == mavlink.MISSION_STATE_COMPLETE
+
+
+def test_set_home_item_with_a_position_requests_that_point():
+    """DO_SET_HOME param1 0 with lat/lon: home goes there, altitude relative to the current home (REL frame)."""
+    target = wp(0, 30.0, -20.0, 12.0, command=mavlink.MAV_CMD_DO_SET_HOME)
+    plan = [target, wp(1, 0.0, 0.0, 5.0)]
+    _, events = ex.start_mission(0.0, view((0, 0, -5.0), home=(0.0, 0.0, 1.0)), plan, PARAMS)
+    (home,) = [e for e in events if isinstance(e, ex.HomeRequested)]
+    assert not home.use_current
+    assert (home.lat_deg, home.lon_deg) == (target.lat_deg, target.lon_deg)
+    assert home.alt_amsl_m == pytest.approx(ORIGIN.alt_amsl_m - 1.0 + 12.0)  # home 1 m below the origin, +12 m
+
+
+def test_idle_reference_is_the_vehicle_position():
+    """Not started (no leg): P_d is where the vehicle is, at rest, so engaging nothing moves nothing."""
+    sp, state, events = ex.step(1.0, view((3.0, 4.0, -5.0)), None, ex.ExecState(), PARAMS)
+    assert state.phase == Phase.IDLE and events == [] and not sp.descending
+    assert sp.p_ned_m.tolist() == [3.0, 4.0, -5.0] and sp.v_ned_m_s.tolist() == [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("landed", [True, False])
+def test_standalone_actions_record_whether_engaged_in_the_air(landed):
+    """ExecState.airborne: set when an action is engaged in the air, clear on the ground (its documented meaning)."""
+    p = (0.0, 0.0, 0.0) if landed else (0.0, 0.0, -4.0)
+    assert ex.hold_here(1.0, view(p, landed=landed)).airborne is not landed
+    assert ex.takeoff_setpoints(1.0, view(p, landed=landed), PARAMS, altitude_m=6.0).airborne is not landed
+
+
+def test_takeoff_in_the_air_starts_at_the_reference_not_the_vehicle():
+    """AUTO.TAKEOFF from a hold in the air: the climb starts at the held reference (P_d continuous), however far
+    the vehicle has drifted from it."""
+    held = ex.hold_here(0.0, view((0.0, 0.0, -3.0)))
+    state = ex.takeoff_setpoints(1.0, view((0.4, 0.2, -3.3)), PARAMS, altitude_m=6.0, state=held)
+    assert state.leg.start_ned_m == (0.0, 0.0, -3.0) and state.leg.end_ned_m == (0.0, 0.0, -6.0)
