@@ -279,3 +279,42 @@ def test_rectangle_mission_round_trips_through_both_formats(tmp_path):
         assert all(same(a, b) for a, b in zip(items, back, strict=True)), name
     assert plan_to_json(PlanFile(mission=items)) == (tmp_path / "r.plan").read_text()
     assert all(i.mission_type == MISSION for i in items)
+
+
+# --- what a user is told about a wrong file (each of these killed a mutant that survived `make mutation`) -------
+
+
+def _plan_with(**changes) -> str:
+    """QGC_PLAN with its first mission item's fields replaced."""
+    doc = json.loads(QGC_PLAN)
+    doc["mission"]["items"][0].update(changes)
+    return json.dumps(doc)
+
+
+@pytest.mark.parametrize("field, value, kind", [("frame", True, "bool"), ("command", [16], "list"),
+                                                ("command", None, "NoneType")])
+def test_a_non_number_field_is_named_not_stored(field, value, kind):
+    """JSON true is no frame number (it would be stored as frame 1); a list or null no command."""
+    with pytest.raises(MissionFileError, match=rf"^mission item 0: {field} must be a number, got {kind}$"):
+        plan_from_json(_plan_with(**{field: value}))
+
+
+def test_a_fractional_do_jump_target_names_the_doJumpId():
+    doc = json.loads(QGC_PLAN)
+    doc["mission"]["items"][2]["params"][0] = 1.5
+    with pytest.raises(MissionFileError, match=r"^mission item 2: DO_JUMP doJumpId=1.5 is not an integer"):
+        plan_from_json(json.dumps(doc))
+
+
+def test_null_coordinates_are_zero():
+    """A null param5/param6 (QGC writes null for "not used") is x = y = 0, the MISSION_ITEM_INT "none"."""
+    plan = plan_from_json(_plan_with(frame=mavlink.MAV_FRAME_MISSION, command=20, params=[None] * 7))
+    item = plan.mission[0]
+    assert (item.x, item.y) == (0, 0) and math.isnan(item.param1) and math.isnan(item.z)
+
+
+def test_a_fence_polygon_that_is_not_a_list_is_named():
+    doc = json.loads(QGC_PLAN)
+    doc["geoFence"]["polygons"] = [{"polygon": 5, "inclusion": True}]
+    with pytest.raises(MissionFileError, match=r"^geoFence polygon 0: polygon must be a list, got int$"):
+        plan_from_json(json.dumps(doc))
