@@ -208,3 +208,91 @@ def test_item_message_round_trip():
     msg = it.to_message(255, 190)
     assert msg.get_type() == "MISSION_ITEM_INT" and (msg.target_system, msg.target_component) == (255, 190)
     assert MissionItem.from_message(msg) == it
+
+
+# --- each rule's boundary: the value just inside is accepted, just outside gets its MISSION_ACK code -----------
+
+_REL = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+_AMSL = mavlink.MAV_FRAME_GLOBAL_INT
+_MIS = mavlink.MAV_FRAME_MISSION
+_R = mavlink
+_MAX_LAT, _MAX_LON = 900000000, 1800000000  # ±90°, ±180° in degE7
+
+
+@pytest.mark.parametrize("command, frame, changes, expected", [
+    # infinities are no "default" (NaN is): each names its parameter
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(param1=math.inf), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(param2=-math.inf), _R.MAV_MISSION_INVALID_PARAM2),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(param3=math.inf), _R.MAV_MISSION_INVALID_PARAM3),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(param4=-math.inf), _R.MAV_MISSION_INVALID_PARAM4),
+    # waypoint hold time and acceptance radius: 0 is allowed, negative not
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(param1=0.0, param2=0.0), ACCEPTED),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(param1=-0.1), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(param2=-0.1), _R.MAV_MISSION_INVALID_PARAM2),
+    (_R.MAV_CMD_NAV_LOITER_TIME, _REL, dict(param1=-1.0), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_NAV_DELAY, _MIS, dict(param1=-1.0), _R.MAV_MISSION_INVALID_PARAM1),  # -1: UTC time, not simulated
+    (_R.MAV_CMD_CONDITION_DELAY, _MIS, dict(param1=0.0), ACCEPTED),
+    # DO_CHANGE_SPEED: p1 SPEED_TYPE 0..3, p2 in (0, max_speed] or -1 / -2
+    (_R.MAV_CMD_DO_CHANGE_SPEED, _MIS, dict(param1=0.0), ACCEPTED),
+    (_R.MAV_CMD_DO_CHANGE_SPEED, _MIS, dict(param1=3.0), ACCEPTED),
+    (_R.MAV_CMD_DO_CHANGE_SPEED, _MIS, dict(param1=4.0), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_DO_CHANGE_SPEED, _MIS, dict(param1=1.5), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_DO_CHANGE_SPEED, _MIS, dict(param2=20.0), ACCEPTED),
+    (_R.MAV_CMD_DO_CHANGE_SPEED, _MIS, dict(param2=20.01), _R.MAV_MISSION_INVALID_PARAM2),
+    (_R.MAV_CMD_DO_CHANGE_SPEED, _MIS, dict(param2=0.0), _R.MAV_MISSION_INVALID_PARAM2),
+    (_R.MAV_CMD_DO_CHANGE_SPEED, _MIS, dict(param2=-1.0), ACCEPTED),
+    (_R.MAV_CMD_DO_CHANGE_SPEED, _MIS, dict(param2=-3.0), _R.MAV_MISSION_INVALID_PARAM2),
+    # DO_JUMP (seq 1 of 3): p1 an existing other item, p2 a whole repeat count >= -1
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param1=2.0), ACCEPTED),
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param1=1.0), _R.MAV_MISSION_INVALID_PARAM1),  # to itself
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param1=3.0), _R.MAV_MISSION_INVALID_PARAM1),  # past the announced count
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param1=-1.0), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param1=0.5), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param1=math.nan), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param2=-1.0), ACCEPTED),  # forever
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param2=-2.0), _R.MAV_MISSION_INVALID_PARAM2),
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param2=1.5), _R.MAV_MISSION_INVALID_PARAM2),
+    (_R.MAV_CMD_DO_JUMP, _MIS, dict(param2=math.nan), _R.MAV_MISSION_INVALID_PARAM2),
+    # latitude / longitude: ±90° / ±180° are on the globe, one degE7 more is not
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(x=_MAX_LAT, y=-_MAX_LON), ACCEPTED),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(x=-_MAX_LAT - 1), _R.MAV_MISSION_INVALID_PARAM5_X),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(y=_MAX_LON + 1), _R.MAV_MISSION_INVALID_PARAM6_Y),
+    # altitude: relative [-100, 1000] m, AMSL [-500, 9000] m (MissionLimits' defaults), NaN only where optional
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(z=1000.0), ACCEPTED),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(z=-100.0), ACCEPTED),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(z=-100.5), _R.MAV_MISSION_INVALID_PARAM7),
+    (_R.MAV_CMD_NAV_WAYPOINT, _AMSL, dict(z=9000.0), ACCEPTED),
+    (_R.MAV_CMD_NAV_WAYPOINT, _AMSL, dict(z=9000.5), _R.MAV_MISSION_INVALID_PARAM7),
+    (_R.MAV_CMD_NAV_WAYPOINT, _AMSL, dict(z=-500.0), ACCEPTED),
+    (_R.MAV_CMD_NAV_WAYPOINT, _AMSL, dict(z=-500.5), _R.MAV_MISSION_INVALID_PARAM7),
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(z=math.nan), _R.MAV_MISSION_INVALID_PARAM7),
+    (_R.MAV_CMD_NAV_TAKEOFF, _REL, dict(z=2000.0), _R.MAV_MISSION_INVALID_PARAM7),  # given: it must fit
+    (_R.MAV_CMD_DO_SET_HOME, _REL, dict(z=math.nan), _R.MAV_MISSION_INVALID_PARAM7),  # p1 0: a given point
+    (_R.MAV_CMD_DO_SET_HOME, _MIS, dict(param1=0.0), _R.MAV_MISSION_UNSUPPORTED_FRAME),  # ... which needs a frame
+    (_R.MAV_CMD_DO_SET_HOME, _MIS, dict(param1=1.0, x=0, y=0, z=math.nan), ACCEPTED),  # p1 1: here
+    (_R.MAV_CMD_NAV_WAYPOINT, _REL, dict(mission_type=7), _R.MAV_MISSION_UNSUPPORTED),  # no such mission type
+])
+def test_mission_rule_boundaries(command, frame, changes, expected):
+    """common.xml's MAV_CMD parameter meanings and docs/mavlink.md#mission-items' rules, at each boundary."""
+    assert validate_item(item(command, frame, **changes), count=3) == expected
+
+
+@pytest.mark.parametrize("command, changes, expected", [
+    (_R.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, dict(param1=3.0), ACCEPTED),  # a triangle is the least polygon
+    (_R.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, dict(param1=2.0), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, dict(param1=3.5), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION, dict(param1=math.nan), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, dict(param1=3.0, z=math.nan), ACCEPTED),  # areas: no altitude
+    (_R.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, dict(param1=0.1), ACCEPTED),
+    (_R.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, dict(param1=-1.0), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, dict(param1=math.nan), _R.MAV_MISSION_INVALID_PARAM1),
+    (_R.MAV_CMD_NAV_FENCE_RETURN_POINT, dict(z=math.nan), _R.MAV_MISSION_INVALID_PARAM7),  # a point to fly to
+])
+def test_fence_rule_boundaries(command, changes, expected):
+    assert validate_item(item(command, _REL, mission_type=FENCE, **changes)) == expected
+
+
+def test_rally_point_needs_an_altitude():
+    assert validate_item(item(_R.MAV_CMD_NAV_RALLY_POINT, _REL, z=math.nan, mission_type=RALLY)) == (
+        _R.MAV_MISSION_INVALID_PARAM7
+    )
