@@ -155,3 +155,65 @@ def test_apply_first_names_load_before_the_rest(store, tmp_path):
 def test_param_id_strings():
     assert P.param_id_str(b"MIS_TAKEOFF_ALT\x00") == "MIS_TAKEOFF_ALT"
     assert P.param_id_str("ABCDEFGHIJKLMNOP") == "ABCDEFGHIJKLMNOP"  # exactly 16: no NUL on the wire
+
+
+# --- the exact answer to each refusal (the reason is the STATUSTEXT a GCS shows, the error its PARAM_ERROR) -----
+
+E = mavlink
+
+
+@pytest.mark.parametrize("name, value, ptype, error, reason", [
+    ("NO_SUCH_PARAM", 1.0, None, E.MAV_PARAM_ERROR_DOES_NOT_EXIST, "unknown parameter NO_SUCH_PARAM"),
+    ("NAV_DLL_ACT", 2.0, P.REAL32, E.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, f"NAV_DLL_ACT: wrong type {P.REAL32}, "
+                                                                        "expected INT32"),
+    ("MIS_TAKEOFF_ALT", 5.0, P.INT32, E.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, f"MIS_TAKEOFF_ALT: wrong type "
+                                                                           f"{P.INT32}, expected REAL32"),
+    ("MAV_SYS_ID", 7.0, P.INT32, E.MAV_PARAM_ERROR_READ_ONLY, "MAV_SYS_ID is read-only"),
+    ("MIS_TAKEOFF_ALT", math.inf, None, E.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, "MIS_TAKEOFF_ALT: value not finite"),
+    ("NAV_DLL_ACT", 1.5, P.INT32, E.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE, "NAV_DLL_ACT: not an integer"),
+    ("MIS_TAKEOFF_ALT", 100.5, None, E.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+     "MIS_TAKEOFF_ALT=100.5 out of range [0.5, 100]"),
+    ("MIS_TAKEOFF_ALT", 0.25, None, E.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+     "MIS_TAKEOFF_ALT=0.25 out of range [0.5, 100]"),
+    ("NAV_DLL_ACT", 4.0, P.INT32, E.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE,
+     "NAV_DLL_ACT=4 not accepted (one of 0, 1, 2, 3, 5, 6)"),  # in range, but no PX4 action (docs/failsafes.md)
+])
+def test_refusals_answer_with_their_error_and_reason(store, name, value, ptype, error, reason):
+    before = store.as_dict()
+    res = store.set(name, value, ptype)
+    assert (res.ok, res.error, res.reason) == (False, error, reason)
+    assert store.as_dict() == before, "a refused value is never stored"
+    if name in store.table:
+        assert res.value == before[name], "the answer carries the value kept"
+
+
+@pytest.mark.parametrize("name, value", [("MIS_TAKEOFF_ALT", 0.5), ("MIS_TAKEOFF_ALT", 100.0), ("NAV_DLL_ACT", 6.0),
+                                         ("NAV_DLL_ACT", 0.0), ("COM_DISARM_LAND", -1.0)])
+def test_each_bound_itself_is_accepted(store, name, value):
+    res = store.set(name, value)
+    assert res == (True, value, E.MAV_PARAM_ERROR_NO_ERROR, "") and store[name] == value
+
+
+def test_a_guard_refusal_is_permission_denied_with_the_guards_words(store):
+    store.guards.append(lambda n, old, new: f"{n} cannot change from {old:g} to {new:g} in flight")
+    res = store.set("CTRL_TYPE", 1, P.INT32)
+    assert res == (False, store["CTRL_TYPE"], E.MAV_PARAM_ERROR_PERMISSION_DENIED,
+                   f"CTRL_TYPE cannot change from {store['CTRL_TYPE']:g} to 1 in flight")
+
+
+def test_forced_set_skips_the_checks_but_keeps_the_type(store):
+    res = store.set("NAV_DLL_ACT", 4.7, force=True)  # internal use: no range or enumeration check
+    assert res.ok and store["NAV_DLL_ACT"] == 4.0
+    assert store.set("MIS_TAKEOFF_ALT", 0.1, force=True).value == struct.unpack("<f", struct.pack("<f", 0.1))[0]
+
+
+def test_load_problems_name_file_line_and_reason(store, tmp_path):
+    path = tmp_path / "p.params"
+    path.write_text("NO_SUCH_PARAM 1\nMAV_SYS_ID 9\nMAV_SYS_ID 1\nMIS_TAKEOFF_ALT x\na b c\nNAV_DLL_ACT 4\n")
+    assert store.load(path) == [
+        f"{path}:1: unknown parameter 'NO_SUCH_PARAM'",
+        f"{path}:2: MAV_SYS_ID is read-only, kept 1",  # the same value (line 3) is no problem
+        f"{path}:4: MIS_TAKEOFF_ALT: value 'x' is not a number",
+        f"{path}:5: expected 'NAME value', got 'a b c'",
+        f"{path}:6: NAV_DLL_ACT=4 not accepted (one of 0, 1, 2, 3, 5, 6)",
+    ]
