@@ -748,3 +748,49 @@ def test_uploaded_rectangle_mission_is_stored_exactly_and_starts_the_executor(se
     state, evs = ex.replace_plan(0.0, vehicle, server.plans.mission, ex.ExecState())
     state, evs = ex.start_mission(0.0, vehicle, server.plans.mission, state=state)
     assert state.phase == ex.Phase.TAKEOFF and ex.ItemReached(0) in evs
+
+
+# --- the words of each failure (dispatch sends TransferFailed / SetCurrentRejected as a STATUSTEXT warning) -----
+
+
+def test_failed_uploads_say_why(link):
+    """Each way an upload fails, with the event (and so the STATUSTEXT) it gives."""
+    server = MissionServer(Plans(), link, SYSID, COMPID, retry_s=0.25, max_retries=0, max_items=10)
+    assert server.handle(wire(count_msg(2, mission_type=7)), QGC, 0.0) == [
+        TransferFailed(7, "Unknown mission type 7", mavlink.MAV_MISSION_UNSUPPORTED)]
+    assert server.handle(wire(count_msg(11)), QGC, 0.0) == [
+        TransferFailed(MISSION, "Too many items: 11 > 10", mavlink.MAV_MISSION_NO_SPACE)]
+    server.handle(wire(count_msg(2)), QGC, 0.0)
+    assert server.handle(wire(count_msg(2), MAVSDK), MAVSDK, 0.1) == [
+        TransferFailed(MISSION, "Upload denied: busy with 255/190", mavlink.MAV_MISSION_DENIED)]
+    assert server.handle(wire(item_msg(waypoint(0)), MAVSDK), MAVSDK, 0.1) == [
+        Ignored("MISSION_ITEM seq 0 from 245/190 outside an upload")]
+    assert server.handle(wire(count_msg(3, mission_type=FENCE)), QGC, 0.1) == [
+        TransferFailed(MISSION, "Upload restarted by a new MISSION_COUNT")]  # the same partner starts anew
+    assert server.tick(0.5) == [TransferFailed(FENCE, "Mission upload timed out at item 0")]  # no retries left
+    server.handle(wire(count_msg(2)), QGC, 1.0)
+    bad_item = waypoint(0, param1=-1.0)  # a negative hold time
+    assert server.handle(wire(item_msg(bad_item)), QGC, 1.1) == [
+        TransferFailed(MISSION, "Item 0 rejected: MAV_MISSION_INVALID_PARAM1", mavlink.MAV_MISSION_INVALID_PARAM1)]
+    server.handle(wire(count_msg(2)), QGC, 2.0)
+    cancel = mavlink.MAVLink_mission_ack_message(SYSID, COMPID, mavlink.MAV_MISSION_OPERATION_CANCELLED, MISSION)
+    assert server.handle(wire(cancel), QGC, 2.1) == [
+        TransferFailed(MISSION, "Upload ended by GCS: MAV_MISSION_OPERATION_CANCELLED")]
+    server.handle(wire(count_msg(2)), QGC, 3.0)
+    clear = mavlink.MAVLink_mission_clear_all_message(SYSID, COMPID, MISSION)
+    assert server.handle(wire(clear), QGC, 3.1) == [
+        TransferFailed(MISSION, "Upload ended by MISSION_CLEAR_ALL"), PlanCleared(MISSION)]
+    assert not server.busy and len(server.plans.mission) == 0
+
+
+def test_refused_requests_say_why(server, link):
+    upload(server, link, qgc_mission())
+    n = len(qgc_mission())
+    assert server.handle(wire(mavlink.MAVLink_mission_set_current_message(SYSID, COMPID, n)), QGC, 1.0) == [
+        SetCurrentRejected(n, f"Set current failed: item {n} of {n}")]
+    request = mavlink.MAVLink_mission_request_int_message(SYSID, COMPID, n, MISSION)
+    assert server.handle(wire(request), QGC, 1.0) == [Ignored(f"Request for item {n} of a {n}-item plan")]
+    ((ack, _),) = link.take()
+    assert ack.type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    partial = mavlink.MAVLink_mission_write_partial_list_message(SYSID, COMPID, 1, 2, MISSION)
+    assert server.handle(wire(partial), QGC, 1.0) == [Ignored("MISSION_WRITE_PARTIAL_LIST is not supported")]
