@@ -483,3 +483,70 @@ def test_no_auto_disarm_while_flying_again_after_a_touchdown(prm):
     for t in (2.0 + trig + 1.0, 2.0 + trig + prm["COM_DISARM_LAND"] + 1.0):
         c.update(t, 0.004, ground(z=-5.0), [0.5] * 4)
     assert c.armed and c.in_air and texts(c) == []
+
+
+def test_link_home_and_forced_arming_announcements(prm):
+    """The STATUSTEXTs (severity, words) of the links, home and a forced arming, as a GCS lists them."""
+    c = Commander(prm)
+    c.set_sim_link(True)
+    c.update(0.0, 0.004, ground(), [0.0] * 4)
+    assert c.drain_outbox() == [(M.MAV_SEVERITY_INFO, "Home position set")]
+    c.set_sim_link(False)
+    c.set_sim_link(True)
+    assert c.drain_outbox() == [(M.MAV_SEVERITY_CRITICAL, "Failsafe: simulator lost"),
+                                (M.MAV_SEVERITY_NOTICE, "Simulator link regained")]
+    c.set_sim_link(False)
+    c.drain_outbox()
+    assert c.arm(1.0, force=True).ok
+    assert c.drain_outbox() == [(M.MAV_SEVERITY_WARNING, "Arming forced: no simulator link"),
+                                (M.MAV_SEVERITY_INFO, "Armed")]
+    store = P.ParamStore(P.default_table())
+    store.set("NAV_DLL_ACT", P.DLL_ACT_LAND, P.INT32)
+    c = _flying(store.values)
+    c.on_gcs_heartbeat(100.0)
+    c.check_datalink(100.0 + store["COM_DL_LOSS_T"] + 0.1, 2.0)
+    c.on_gcs_heartbeat(120.0)
+    assert c.drain_outbox() == [(M.MAV_SEVERITY_CRITICAL, "Failsafe: GCS link lost"),
+                                (M.MAV_SEVERITY_INFO, "GCS link lost: landing"),
+                                (M.MAV_SEVERITY_INFO, "GCS link regained")]
+
+
+def test_battery_announcements_name_the_remaining_charge():
+    c, store = _flying_with(P.LOW_BAT_LAND)
+    _drained(c, store, "BAT_LOW_THR", 2.0)  # 1 mAh past 15 %: 14.98 %
+    assert c.drain_outbox() == [(M.MAV_SEVERITY_WARNING, "Low battery: 15% remaining")]
+    _drained(c, store, "BAT_CRIT_THR", 3.0)
+    assert c.drain_outbox() == [(M.MAV_SEVERITY_CRITICAL, "Critical battery: 7% remaining"),
+                                (M.MAV_SEVERITY_INFO, "Battery critical: landing")]
+    assert c.mode is Mode.LAND
+
+
+def test_prearm_and_mode_refusals_in_px4_words(prm):
+    c = Commander(prm)
+    assert c.prearm_failures() == ["no simulator link", "no valid state estimate", "home position not set"]
+    c = ready(prm)
+    c.failsafes.add(Failsafe.BATTERY_LOW)
+    c.battery.state.remaining = 0.1
+    c.terminated = True
+    assert c.prearm_failures() == ["battery low (10%)", "failsafe active: battery low",
+                                   "flight terminated (reboot to clear)"]
+    c = ready(prm)
+    c.mission_available = True
+    assert c.request_mode(Mode.MISSION).ok
+    c.mission_available = False
+    assert c.prearm_failures() == ["no mission"]
+    assert c.request_mode(Mode.OFFBOARD) == (M.MAV_RESULT_DENIED, "no offboard setpoint stream")
+    assert c.request_mode(Mode.ALTCTL) == (M.MAV_RESULT_DENIED, "no manual control input")
+    c.position_valid = False
+    assert c.request_mode(Mode.HOLD) == (M.MAV_RESULT_DENIED, "no valid position")
+    assert c.request_mode(Mode.LAND).ok, "LAND needs no position: it descends"
+    c.mission_available = False
+    assert c.request_mode(Mode.MISSION) == (M.MAV_RESULT_DENIED, "no mission uploaded")
+
+
+def test_preflight_auto_disarm_says_why(prm):
+    c = ready(prm)
+    c.arm(10.0)
+    c.drain_outbox()
+    c.update(10.0 + prm["COM_DISARM_PRFLT"], 0.004, ground(), [0.1] * 4)
+    assert not c.armed and c.drain_outbox() == [(M.MAV_SEVERITY_INFO, "Disarmed (no takeoff)")]
