@@ -568,3 +568,50 @@ def test_takeoff_in_the_air_starts_at_the_reference_not_the_vehicle():
     held = ex.hold_here(0.0, view((0.0, 0.0, -3.0)))
     state = ex.takeoff_setpoints(1.0, view((0.4, 0.2, -3.3)), PARAMS, altitude_m=6.0, state=held)
     assert state.leg.start_ned_m == (0.0, 0.0, -3.0) and state.leg.end_ned_m == (0.0, 0.0, -6.0)
+
+
+def test_mission_errors_say_what_went_wrong():
+    """MissionError texts go to the GCS as STATUSTEXT: no mission, an item not executed, a jump loop."""
+    state, events = ex.start_mission(0.0, view((0, 0, -5.0)), [], PARAMS)
+    assert events == [MissionError("No mission to fly")] and state.phase == Phase.HOLD
+    _, events = ex.start_mission(0.0, view((0, 0, -5.0)), [cmd(0, 31000)], PARAMS)  # not a command we know
+    assert events == [CurrentChanged(0), ItemSkipped(0, 31000), MissionError("Item 0: command 31000 not executed"),
+                      ItemReached(0), MissionComplete()]
+    loop = [cmd(0, mavlink.MAV_CMD_DO_JUMP, 1.0, -1.0), cmd(1, mavlink.MAV_CMD_DO_JUMP, 0.0, -1.0)]
+    _, events = ex.start_mission(0.0, view((0, 0, -5.0)), loop, PARAMS)
+    assert events[-1] == MissionError("Mission makes no progress (DO_JUMP loop?): holding")
+
+
+def test_rtl_goes_to_the_chosen_rally_point_at_home_altitude():
+    """vehicle.return_ned_m (RTL_TYPE's choice) replaces home as the destination; its altitude is home's."""
+    v = VehicleView(np.array([0.0, 0.0, -20.0]), np.zeros(3), 0.0, False, (0.0, 0.0, 1.0), ORIGIN, (30.0, 40.0, -7.0))
+    state = ex.rtl(0.0, v, PARAMS)  # 20 m up: above RTL_RETURN_ALT (10 m above home), no climb
+    assert state.phase == Phase.RTL_RETURN and state.leg.end_ned_m == (30.0, 40.0, -20.0)
+    low = v._replace(p_ned_m=np.array([0.0, 0.0, -2.0]))
+    state = ex.rtl(0.0, low, PARAMS)
+    assert state.phase == Phase.RTL_CLIMB and state.leg.end_ned_m == (0.0, 0.0, 1.0 - PARAMS.rtl_alt_m)
+
+
+def test_change_speed_default_and_keep():
+    """DO_CHANGE_SPEED p2: -2 returns to MPC_XY_CRUISE (the leg re-based now), -1 and NaN change nothing."""
+    p0 = (0.0, 0.0, -5.0)
+    plan = [wp(0, 20.0, 0.0, 5.0)]
+    state, _ = ex.start_mission(0.0, view(p0), plan, PARAMS)
+    fast = ex.change_speed(4.0, state, 3.0, PARAMS)
+    assert ex.change_speed(5.0, fast, -1.0, PARAMS) is fast and ex.change_speed(5.0, fast, math.nan, PARAMS) is fast
+    back = ex.change_speed(5.0, fast, -2.0, PARAMS)
+    assert back.speed_m_s is None and back.leg.speed_m_s == PARAMS.cruise_speed_m_s
+    assert back.leg.start_ned_m == pytest.approx((2.0 + 3.0, 0.0, -5.0)) and back.leg.t0_s == 5.0
+
+
+@pytest.mark.parametrize("speed", [None, math.nan, 0.0, -1.0])
+def test_reposition_without_a_speed_flies_at_the_mission_speed(speed):
+    state = ex.reposition_to(0.0, view((0, 0, -5.0)), (10.0, 0.0, -5.0), speed_m_s=speed, params=PARAMS,
+                             psi_rad=math.nan)
+    assert state.leg.speed_m_s == PARAMS.cruise_speed_m_s and state.psi_rad == 0.0  # NaN yaw keeps psi_d
+
+
+def test_set_current_when_not_running_only_moves_the_current_item():
+    plan = [wp(0, 5.0, 0.0, 5.0), wp(1, 10.0, 0.0, 5.0)]
+    state, events = ex.set_current(0.0, view((0, 0, 0), landed=True), plan, ex.ExecState(), 1, PARAMS)
+    assert events == [CurrentChanged(1)] and state.seq == 1 and state.phase == Phase.IDLE
