@@ -318,3 +318,33 @@ def test_a_fence_polygon_that_is_not_a_list_is_named():
     doc["geoFence"]["polygons"] = [{"polygon": 5, "inclusion": True}]
     with pytest.raises(MissionFileError, match=r"^geoFence polygon 0: polygon must be a list, got int$"):
         plan_from_json(json.dumps(doc))
+
+
+@pytest.mark.parametrize("text, message", [
+    ("hello\n", 'not a waypoint file (first line must be "QGC WPL 110")'),
+    ("QGC WPL 120\n", "unsupported waypoint file version: 'QGC WPL 120'"),
+    ("QGC WPL 110\n0\t1\t0\t16\n", "line 2: expected 12 fields, got 4"),
+    ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t0\t0\t0\t1\n1\t0\t3\t16\t0\t0\t0\t0\t47.5\t8.5\t10\t2.5\n",
+     "line 3: autocontinue='2.5' is not an integer in [0, 255]"),
+    ("QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t300\t8.5\t10\t1\n",  # 300 deg does not fit int32 degE7
+     "item 0: lat/x=3000000000 is not an integer in [-2147483648, 2147483647]"),
+])
+def test_wpl_errors_name_the_line_and_field(text, message):
+    with pytest.raises(MissionFileError) as err:
+        wpl_from_text(text)
+    assert str(err.value).startswith(message)
+
+
+def test_wpl_without_a_home_line_keeps_every_row_and_nan_positions_are_zero():
+    """A file whose first row is not seq 0 has no home row; NaN lat/lon (allowed for a land item) are 0."""
+    plan = wpl_from_text("QGC WPL 110\n1\t0\t3\t21\t0\t0\t0\tnan\tnan\tnan\t0\t1\n")
+    assert plan.home is None and [(i.seq, i.command, i.x, i.y) for i in plan.mission] == [(0, 21, 0, 0)]
+
+
+def test_unreadable_and_oversized_files_are_named(tmp_path):
+    with pytest.raises(MissionFileError, match=r"missing\.plan: cannot read: No such file or directory$"):
+        read_mission_file(tmp_path / "missing.plan")
+    bad = tmp_path / "bin.plan"
+    bad.write_bytes(b'{"fileType": "Plan"\xff}')
+    with pytest.raises(MissionFileError, match=r"bin\.plan: not UTF-8 text \(byte 19\)$"):
+        read_mission_file(bad)
