@@ -169,6 +169,13 @@ def run_case(
     dt = 1.0 / control_rate_hz
     n = int(round(duration_s * control_rate_hz))
     t_grid = np.arange(n) * dt
+    if isinstance(log_every, bool) or not isinstance(log_every, int) or log_every < 1:
+        raise ValueError(f"log_every must be a whole number >= 1, got {log_every!r}")
+    if reference is not None:
+        reference = np.asarray(reference, dtype=np.float64)
+        if reference.shape != (n, 3):  # the compiled loop indexes it without bounds checks
+            raise ValueError(f"reference must have one NED row per control step, shape ({n}, 3); "
+                             f"got {reference.shape}")
     p_ref = reference if reference is not None else reference_table(case, t_grid)
     p0 = plant.x[0:3].copy()
     p_ref = p_ref + p0  # trajectories start at the vehicle's initial position (the paper's p0 = 0)

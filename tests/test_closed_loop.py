@@ -277,3 +277,11 @@ def test_paper_attitude_loop_decays_at_the_predicted_slow_pole():
     slope = np.polyfit(t[late], np.log(-err[late]), 1)[0]
     slow = attitude_error_poles(0.1, 0.1, 0.1 / 8.1e-3)[1].real
     assert slope == pytest.approx(slow, rel=0.03)
+
+
+def test_run_case_refuses_a_reference_or_log_rate_it_cannot_fly():
+    """The compiled loop indexes the reference table without bounds checks: a wrong shape must be refused first."""
+    with pytest.raises(ValueError, match=r"shape \(250, 3\)"):
+        run_case("case2", "pid", "default", "paper", duration_s=1.0, reference=np.zeros((249, 3)))
+    with pytest.raises(ValueError, match="log_every"):
+        run_case("case2", "pid", "default", "paper", duration_s=1.0, log_every=0)
