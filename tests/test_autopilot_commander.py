@@ -6,7 +6,15 @@ import pytest
 
 from autopilot import params as P
 from autopilot.battery import BatteryModel
-from autopilot.commander import Commander, Failsafe, Mode, Snapshot, geofence_breach, px4_custom_mode
+from autopilot.commander import (
+    Commander,
+    Failsafe,
+    Mode,
+    Snapshot,
+    geofence_breach,
+    px4_custom_mode,
+    set_position_valid,
+)
 from autopilot.control.nominal import NominalModel
 from autopilot.geofence import Violation
 from quadsil_common.mav import mavlink
@@ -550,3 +558,35 @@ def test_preflight_auto_disarm_says_why(prm):
     c.drain_outbox()
     c.update(10.0 + prm["COM_DISARM_PRFLT"], 0.004, ground(), [0.1] * 4)
     assert not c.armed and c.drain_outbox() == [(M.MAV_SEVERITY_INFO, "Disarmed (no takeoff)")]
+
+
+def test_a_chosen_altitude_mode_is_not_turned_back_into_position_mode(prm):
+    """The fallback to Altitude returns to Position once; after the user picks Altitude mode, a later loss and
+    regain of the position leaves it in Altitude mode (the fallback flag was cleared)."""
+    c = _flying(prm)
+    c.manual_fresh = True
+    assert c.request_mode(Mode.POSCTL).ok
+    set_position_valid(c, 2.0, False, needs_position=True)
+    assert c.mode is Mode.ALTCTL
+    set_position_valid(c, 3.0, True, needs_position=True)
+    assert c.mode is Mode.POSCTL
+    assert c.request_mode(Mode.ALTCTL).ok
+    set_position_valid(c, 4.0, False, needs_position=False)  # Altitude mode flies on without a position
+    set_position_valid(c, 5.0, True, needs_position=False)
+    assert c.mode is Mode.ALTCTL
+
+
+def test_prearm_names_other_failsafes_while_the_simulator_is_lost(prm):
+    """With the simulator gone its own failsafe is 'no simulator link', not a second reason; others still show."""
+    c = ready(prm)
+    c.failsafes.add(Failsafe.BATTERY_LOW)
+    c.set_sim_link(False)
+    assert c.prearm_failures() == ["no simulator link", "failsafe active: battery low"]
+
+
+def test_touchdown_is_announced_as_info(prm):
+    c = _flying(prm)
+    c.nav_landing = True
+    c.update(2.0, 0.004, ground(), [0.1] * 4)
+    c.update(2.0 + prm["LNDMC_TRIG_TIME"], 0.004, ground(), [0.1] * 4)
+    assert c.drain_outbox() == [(M.MAV_SEVERITY_INFO, "Landing detected")]

@@ -203,7 +203,7 @@ def test_a_guard_refusal_is_permission_denied_with_the_guards_words(store):
 
 def test_forced_set_skips_the_checks_but_keeps_the_type(store):
     res = store.set("NAV_DLL_ACT", 4.7, force=True)  # internal use: no range or enumeration check
-    assert res.ok and store["NAV_DLL_ACT"] == 4.0
+    assert res == (True, 4.0, E.MAV_PARAM_ERROR_NO_ERROR, "") and store["NAV_DLL_ACT"] == 4.0
     assert store.set("MIS_TAKEOFF_ALT", 0.1, force=True).value == struct.unpack("<f", struct.pack("<f", 0.1))[0]
 
 
@@ -217,3 +217,9 @@ def test_load_problems_name_file_line_and_reason(store, tmp_path):
         f"{path}:5: expected 'NAME value', got 'a b c'",
         f"{path}:6: NAV_DLL_ACT=4 not accepted (one of 0, 1, 2, 3, 5, 6)",
     ]
+
+
+def test_a_long_bad_line_is_quoted_to_80_characters():
+    line = "X" * 50 + " " + "Y" * 50 + " Z"
+    ((_, name, _, err),) = P.parse_param_text(line)
+    assert name == "" and err == f"expected 'NAME value', got {line[:80]!r}"

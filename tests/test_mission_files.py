@@ -324,6 +324,7 @@ def test_a_fence_polygon_that_is_not_a_list_is_named():
     ("hello\n", 'not a waypoint file (first line must be "QGC WPL 110")'),
     ("QGC WPL 120\n", "unsupported waypoint file version: 'QGC WPL 120'"),
     ("QGC WPL 110\n0\t1\t0\t16\n", "line 2: expected 12 fields, got 4"),
+    ("QGC WPL 110\n0\t2.5\t0\t16\t0\t0\t0\t0\t0\t0\t0\t1\n", "line 2: current='2.5' is not an integer in [0, 255]"),
     ("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t0\t0\t0\t1\n1\t0\t3\t16\t0\t0\t0\t0\t47.5\t8.5\t10\t2.5\n",
      "line 3: autocontinue='2.5' is not an integer in [0, 255]"),
     ("QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t300\t8.5\t10\t1\n",  # 300 deg does not fit int32 degE7
@@ -348,3 +349,18 @@ def test_unreadable_and_oversized_files_are_named(tmp_path):
     bad.write_bytes(b'{"fileType": "Plan"\xff}')
     with pytest.raises(MissionFileError, match=r"bin\.plan: not UTF-8 text \(byte 19\)$"):
         read_mission_file(bad)
+
+
+def test_written_plan_uses_qgc_keys():
+    """The keys QGC reads (QGC's Plan file format): a misspelt key is silently ignored by QGC."""
+    doc = json.loads(plan_to_json(PlanFile(mission=sample_mission(), fence=sample_fence())))
+    assert doc["groundStation"] == "quadsil" and doc["geoFence"]["version"] == 2
+    assert doc["mission"]["cruiseSpeed"] == 15 and doc["mission"]["hoverSpeed"] == 5
+    assert doc["mission"]["items"][0]["AltitudeMode"] == 1  # relative altitude
+
+
+def test_fence_circle_before_a_polygon_round_trips():
+    fence = sample_fence()
+    circle_first = [fence[3], *fence[:3]]
+    back = plan_from_json(plan_to_json(PlanFile(fence=circle_first))).fence
+    assert sorted((i.command, i.x, i.y) for i in back) == sorted((i.command, i.x, i.y) for i in fence)

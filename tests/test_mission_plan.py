@@ -296,3 +296,11 @@ def test_rally_point_needs_an_altitude():
     assert validate_item(item(_R.MAV_CMD_NAV_RALLY_POINT, _REL, z=math.nan, mission_type=RALLY)) == (
         _R.MAV_MISSION_INVALID_PARAM7
     )
+
+
+def test_float_fence_vertex_without_a_position_is_invalid_param5():
+    """A fence vertex is a place: NaN latitude is no "current position" for it (unlike a land item)."""
+    msg = mavlink.MAVLink_mission_item_message(1, 1, 0, mavlink.MAV_FRAME_GLOBAL,
+                                               mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, 0, 1,
+                                               3, 0, 0, 0, math.nan, 8.5, 0.0, FENCE)
+    assert item_from_float_message(msg) == (None, mavlink.MAV_MISSION_INVALID_PARAM5_X)
