@@ -264,17 +264,35 @@ class TelemetryPublisher:
                 self._held[topic] = 0
             return
         held = self._held[topic] = self._held.get(topic, 0) + 1
-        if held % MATCHING_RECHECK == 0 and self._links and self._recheck_matching(topic):
+        if held % MATCHING_RECHECK == 0 and self._recheck_flowing(topic):
             self._held[topic] = 0  # a subscriber was reachable after all: these records were not held
             return
         if held > limit:
             c[0] -= 1
             c[1] += 1
 
-    def _recheck_matching(self, topic: str) -> bool:
-        """Read the matching status itself, not the listener's last word: once a flight in CI kept a stale
-        False for 40 s after a router restart while its records reached the subscriber (2068 counted as held, 20
-        as dropped, none missing). Only called while records are held, every MATCHING_RECHECK-th one."""
+    def _recheck_flowing(self, topic: str) -> bool:
+        """Read the matching status itself, not the listener's last word, and the transports when the events'
+        link count reads 0. Once, a flight in CI kept a stale False for 40 s after a router restart while its
+        records reached the subscriber (2068 counted as held, 20 as dropped, none missing). Later, with the
+        matching re-read, a loaded run still counted 129 `state` and 129 `motors` records as dropped with none
+        missing: a stale link count of 0 explains that, since it skipped the re-read. Only called while records
+        are held, every MATCHING_RECHECK-th one. Reliable topics are held by the link alone."""
+        linked = bool(self._links)
+        if not linked:
+            session = self._session
+            try:
+                n_links = len(session.info.transports()) if session is not None else 0
+            except Exception:  # noqa: BLE001 - closing: the session is gone; keep holding
+                n_links = 0
+            if n_links:
+                linked = True
+                with self._lock:  # the events' count missed one: start it again from what is
+                    self._links = max(self._links, n_links)
+        if not linked:
+            return False
+        if topic in RELIABLE_TOPICS:
+            return True
         probe = self._probes.get(topic)
         if probe is None:
             return False

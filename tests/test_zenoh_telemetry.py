@@ -472,6 +472,33 @@ def test_records_carry_tx_seq_and_stream_records_without_subscriber_are_counted_
             col.close()
 
 
+def test_a_stale_link_count_is_reread_while_records_are_held(router):
+    """The transport events' count can go stale too: a loaded run counted 129 `state` and 129 `motors` records
+    as dropped after a router restart with none missing, while the matching re-read was skipped because the
+    count read 0. While records are held the publisher reads the transports itself: with a router and a
+    subscriber there, STREAM_HOLD + 100 records all arrive and none is counted as dropped."""
+    pub = TelemetryPublisher(9, router.endpoint)
+    col = None
+    try:
+        col = Collector(port_of(router))
+        handshake(pub, col, 9)
+        assert wait_until(lambda: pub.publish("state", {"t_s": 0.0}) and col.records("quadsil/9/state"), 10)
+        with pub._lock:
+            pub._links = 0  # the count's stale word: no router, while one is linked
+        n = STREAM_HOLD + 100
+        for i in range(n):
+            assert pub.publish("state", {"t_s": 1.0 + i})
+            if i % 256 == 0:
+                time.sleep(0.01)  # let the worker keep up: the queue bound is not what is tested
+        assert wait_until(lambda: sum(r["t_s"] >= 1.0 for r in col.records("quadsil/9/state")) == n, 20)
+        assert pub.stats()["topics"]["state"]["dropped"] == 0
+        assert pub._links >= 1  # counted again from the transports
+    finally:
+        pub.close()
+        if col:
+            col.close()
+
+
 def test_a_stale_matching_status_is_reread_while_records_are_held(router):
     """A listener's last word can go stale (once, in CI, False for 40 s after a router restart while every
     record arrived: 20 counted as dropped, none missing). While records are held the publisher re-reads the
