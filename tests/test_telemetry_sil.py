@@ -645,11 +645,13 @@ def test_router_restarts_mid_flight_lose_no_event_and_count_every_gap(vehicle, r
         k: telemetry_loss(g) for k, g in json.loads((tmp_path / "rec" / "meta.json").read_text())["sequence"].items()
     }
     print("sequence gaps per key (missing/dropped by the publisher/lost):", lost)
-    # what the streams lost is exactly what the publishers counted as dropped (an outage shorter than their
-    # hold loses nothing: held, then recovered from the publishers' caches)
+    # the streams lost nothing (an outage shorter than the publishers' hold: held, then recovered from their
+    # caches), and nothing went uncounted. The publishers' drop count is an upper bound, not exact: after a
+    # restart Zenoh's matching status has stayed False for ~45 s of records that did arrive, which then count
+    # as pushed out of the cache (three CI-like runs: 20, 129 and 240 counted, 0 missing; docs/telemetry.md)
     for topic in ("state", "motors", "control"):
         missing, dropped, gone = lost[f"{SYSID}/{topic}"]
-        assert missing == dropped and gone == 0, (topic, missing, dropped)
+        assert missing == 0 and gone <= 0, (topic, missing, dropped)
     for topic in ("mission", "status"):
         assert lost[f"{SYSID}/{topic}"] == (0, 0, 0), topic
     assert rec.problems["unrecovered"] == 0 and rec.problems["dropped"] == 0
