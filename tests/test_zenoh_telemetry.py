@@ -472,53 +472,51 @@ def test_records_carry_tx_seq_and_stream_records_without_subscriber_are_counted_
             col.close()
 
 
-def test_a_stale_link_count_is_reread_while_records_are_held(router):
-    """The transport events' count can go stale too: a loaded run counted 129 `state` and 129 `motors` records
-    as dropped after a router restart with none missing, while the matching re-read was skipped because the
-    count read 0. While records are held the publisher reads the transports itself: with a router and a
-    subscriber there, STREAM_HOLD + 100 records all arrive and none is counted as dropped."""
-    pub = TelemetryPublisher(9, router.endpoint)
+def _held_records_all_arrive(router, sysid: int, make_stale) -> TelemetryPublisher:
+    """Link a publisher and a subscriber, let `make_stale(pub)` corrupt one of the publisher's views, publish
+    STREAM_HOLD + 100 `state` records: every one must arrive and none be counted as dropped. Returns the
+    (closed) publisher for the caller's checks of what it re-read."""
+    pub = TelemetryPublisher(sysid, router.endpoint)
     col = None
     try:
         col = Collector(port_of(router))
-        handshake(pub, col, 9)
-        assert wait_until(lambda: pub.publish("state", {"t_s": 0.0}) and col.records("quadsil/9/state"), 10)
-        with pub._lock:
-            pub._links = 0  # the count's stale word: no router, while one is linked
+        handshake(pub, col, sysid)
+        key_ = f"quadsil/{sysid}/state"
+        assert wait_until(lambda: pub.publish("state", {"t_s": 0.0}) and col.records(key_), 10)
+        make_stale(pub)
         n = STREAM_HOLD + 100
         for i in range(n):
             assert pub.publish("state", {"t_s": 1.0 + i})
             if i % 256 == 0:
                 time.sleep(0.01)  # let the worker keep up: the queue bound is not what is tested
-        assert wait_until(lambda: sum(r["t_s"] >= 1.0 for r in col.records("quadsil/9/state")) == n, 20)
+        assert wait_until(lambda: sum(r["t_s"] >= 1.0 for r in col.records(key_)) == n, 20)
         assert pub.stats()["topics"]["state"]["dropped"] == 0
-        assert pub._links >= 1  # counted again from the transports
+        return pub
     finally:
         pub.close()
         if col:
             col.close()
+
+
+def test_a_stale_link_count_is_reread_while_records_are_held(router):
+    """The transport events' count can go stale too: a loaded run counted 129 `state` and 129 `motors` records
+    as dropped after a router restart with none missing, while the matching re-read was skipped because the
+    count read 0. While records are held the publisher reads the transports itself: with a router and a
+    subscriber there, STREAM_HOLD + 100 records all arrive and none is counted as dropped."""
+    def stale_count(pub):
+        with pub._lock:
+            pub._links = 0  # the count's stale word: no router, while one is linked
+
+    pub = _held_records_all_arrive(router, 9, stale_count)
+    assert pub._links >= 1  # counted again from the transports
 
 
 def test_a_stale_matching_status_is_reread_while_records_are_held(router):
     """A listener's last word can go stale (once, in CI, False for 40 s after a router restart while every
     record arrived: 20 counted as dropped, none missing). While records are held the publisher re-reads the
     status itself, so a reachable subscriber gets STREAM_HOLD + 100 records with none counted as dropped."""
-    pub = TelemetryPublisher(8, router.endpoint)
-    col = None
-    try:
-        col = Collector(port_of(router))
-        handshake(pub, col, 8)
-        assert wait_until(lambda: pub.publish("state", {"t_s": 0.0}) and col.records("quadsil/8/state"), 10)
+    def stale_matching(pub):
         pub._matching["state"] = False  # the listener's stale word (what the CI run showed)
-        n = STREAM_HOLD + 100
-        for i in range(n):
-            assert pub.publish("state", {"t_s": 1.0 + i})
-            if i % 256 == 0:
-                time.sleep(0.01)  # let the worker keep up: the queue bound is not what is tested
-        assert wait_until(lambda: sum(r["t_s"] >= 1.0 for r in col.records("quadsil/8/state")) == n, 20)
-        assert pub.stats()["topics"]["state"]["dropped"] == 0
-        assert pub._matching["state"] is True
-    finally:
-        pub.close()
-        if col:
-            col.close()
+
+    pub = _held_records_all_arrive(router, 8, stale_matching)
+    assert pub._matching["state"] is True
