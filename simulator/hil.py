@@ -35,7 +35,7 @@ from quadsil_common.mav import mavlink
 from simulator.hil_set import SetEncoder
 from simulator.hil_socket import PORT_CLOSED_LOST_S, Answer, HilSocket, fast_answer, motor_cmd_from, open_hil_socket
 from simulator.hil_stats import USEC_PER_S, HilStats
-from simulator.hil_telemetry import PlantTelemetry
+from simulator.hil_telemetry import PlantTelemetry, accelerations_of
 from simulator.lockstep import LOCKSTEP_MARKER, Lockstep, Mode
 from simulator.pacing import DriftMeter, Pacer
 from simulator.scenario import truth_of
@@ -211,7 +211,7 @@ class HilSimulator:
         tel = self.telemetry if self.telemetry.on else None
         period_s = self.period_s
         lockstep_mode = Mode.LOCKSTEP
-        deferred = None  # (truth_of arguments, command) of a step whose telemetry is still to publish
+        deferred = None  # (truth_of arguments, command, v̇ and Ω̇) of a step whose telemetry is still due
         hold = self.hold
         while True:
             if ex.stop_reason is not None:
@@ -245,7 +245,7 @@ class HilSimulator:
                 sensors.refill_noise()
                 st.sensors_s += clock() - c0
             if deferred is not None:
-                tel.publish_truth(truth_of(*deferred[:5]), deferred[5], ex.mode.name.lower())
+                tel.publish_truth(truth_of(*deferred[:5]), deferred[5], ex.mode.name.lower(), deferred[6])
                 deferred = None
             cmd = ex.await_answer(t_usec) if ex.mode is lockstep_mode else ex.poll_free_run(t_usec)
             if cmd is None:  # stop requested, or the autopilot is lost
@@ -265,7 +265,8 @@ class HilSimulator:
                 self._rec_cmd.append(cmd.tobytes())
             if tel is not None and t_usec >= tel.next_usec:
                 # Published once the next set is out: off the lockstep's critical path (the Truth built then).
-                deferred = (t_usec, tv.copy(), plant.landed, plant.touchdown_speed_m_s, plant.crashed, cmd)
+                deferred = (t_usec, tv.copy(), plant.landed, plant.touchdown_speed_m_s, plant.crashed, cmd,
+                            accelerations_of(plant))  # v̇, Ω̇ now: the disturbance may be redrawn by then
                 tel.taken(t_usec)
             c0 = clock()
             plant.advance(cmd, period_s)
@@ -278,7 +279,7 @@ class HilSimulator:
             if paced and ex.mode is lockstep_mode:
                 drift.track(c2, plant.time_usec)
         if deferred is not None:
-            tel.publish_truth(truth_of(*deferred[:5]), deferred[5], ex.mode.name.lower())
+            tel.publish_truth(truth_of(*deferred[:5]), deferred[5], ex.mode.name.lower(), deferred[6])
         return self._finish(status)
 
     def _hold(self) -> None:
