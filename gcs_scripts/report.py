@@ -23,7 +23,10 @@ the whole airborne part of the flight is used, and a note says so.
 - torque: RMS of `control.torque_nm`; energy: only if `motors` records carry `power_w` (else unavailable).
 
 Figures: `quadsil_common.figures.paper_figures` (3D path, position errors, attitude errors, η̂/ζ̂, thrust and
-torques) per flight, and one overlay of all flights of a case when their controllers differ. Time axes start
+torques) per flight (the η̂/ζ̂ figure draws each estimate with the 1 s moving mean of its true term, η = v̇ − u
+and ζ = Ω̇ − Γ(Ω) − I⁻¹τ of Eqs. 16-17, from the `state` record of the same instant:
+`report_data.lumped_truth_at`; a recording without the plant's accelerations gets the estimates alone and a
+note), and one overlay of all flights of a case when their controllers differ. Time axes start
 at the first corner, like the paper's. `--case` names the paper case (figure numbers); by default it is
 inferred from the reference (a vertical square is case2). The table also goes to `metrics.txt` and
 `metrics.csv` in `--out` (default `RECORDING_DIR/report`).
@@ -47,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.control.nominal import NominalModel
 from autopilot.trajectories import CASES
 from gcs_scripts.report_data import (
     Recording,
@@ -55,12 +59,16 @@ from gcs_scripts.report_data import (
     estimation_errors,
     interp_rows,
     load_recording,
+    lumped_truth_at,
+    missing_truth_fields,
     tracking_metrics,
 )
 from quadsil_common.cli_logging import add_verbosity, setup_logging
 from quadsil_common.metrics import TrackingMetrics, euler_from_quaternion
 
 REQUIRED_FIELDS = {"control": ("t_s",), "state": ("t_s", "p_ned_m")}  # per topic
+# ζ's Γ(Ω) and I⁻¹τ use the inertia the controllers are designed on (the autopilot always flies Table 2)
+NOMINAL_INERTIA_KG_M2 = NominalModel().inertia_kg_m2
 LANDED_LOOKUP_S = 0.5  # how far after an event a state sample may be and still tell whether it was airborne
 HEADER = (
     "sysid",
@@ -275,6 +283,9 @@ def flight_log(rec: Recording, sysid: str, window_s: tuple[float, float], ref: s
         "thrust_n": _vec(ctrl, "thrust_n", 1),
         "torque_nm": _vec(ctrl, "torque_nm", 3),
     }
+    truth = lumped_truth_at(ctrl, state, NOMINAL_INERTIA_KG_M2)  # η, ζ beside η̂, ζ̂ (Figs. 8/13)
+    if truth is not None:
+        log.update(truth)
     est = estimation_errors(ctrl)  # EKF2_EN = 1: estimate − truth, beside the tracking
     if est is not None:
         log.update({f"est_{k}_err": v for k, v in est.items()})
@@ -353,6 +364,12 @@ def vehicle_flights(
         log = flight_log(rec, sysid, window, ref)
         f = FlightReport(sysid, k, _controller(ctrl, armed_s), armed_s, window, how, legs is not None, m, log)
         f.case = case or infer_case(log["p_d"])
+        if f.controller == "adaptive" and "eta_true" not in log:
+            missing = ", ".join(missing_truth_fields(ctrl, rec.topic(sysid, "state")))
+            notes.append(
+                f"note: sysid {sysid} flight {k}: the records carry no {missing} (a recording older than the "
+                "simulator's true accelerations): the estimates figure shows η̂ and ζ̂ without their true terms"
+            )
         flights.append(f)
     return flights, notes
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from gcs_scripts.recording import read_mcap
+from quadsil_common.lumped import lumped_truth
 from quadsil_common.metrics import TrackingMetrics, euler_from_quaternion, wrap_pi
 from quadsil_common.metrics import tracking_metrics as _metrics_from_arrays
 
@@ -332,3 +333,55 @@ def estimation_errors(ctrl: TopicData) -> dict[str, np.ndarray] | None:
                 e = a - b
         out[name] = wrap_pi(e) if name == "att" else e
     return out
+
+
+TRUTH_STATE_FIELDS = ("a_ned_m_s2", "omega_dot_frd_rad_s2", "omega_frd_rad_s")  # state: v̇, Ω̇, Ω (the plant's)
+TRUTH_CONTROL_FIELDS = ("u_applied_m_s2", "torque_nm")  # control: u after the tilt limit, the commanded τ
+
+
+def _rows3(data: TopicData, name: str) -> np.ndarray:
+    """Field `name` as (N, 3) floats; NaN rows where a record lacks it (or it is not 3 numbers)."""
+    a = data.fields.get(name)
+    if a is not None and a.dtype == float and a.shape == (len(data), 3):
+        return a
+    return np.full((len(data), 3), math.nan)
+
+
+def missing_truth_fields(ctrl: TopicData, state: TopicData) -> list[str]:
+    """The fields `lumped_truth_at` needs that no record carries (`topic.field`); [] when it can compute."""
+    return [f"state.{n}" for n in TRUTH_STATE_FIELDS if n not in state] + [
+        f"control.{n}" for n in TRUTH_CONTROL_FIELDS if n not in ctrl
+    ]
+
+
+def lumped_truth_at(ctrl: TopicData, state: TopicData, inertia_kg_m2) -> dict[str, np.ndarray] | None:
+    """The true lumped terms at the `control` samples, ``eta_true`` (Eq. 16, NED, m/s²) and ``zeta_true``
+    (Eq. 17, FRD, rad/s²), each (N, 3), by :func:`quadsil_common.lumped.lumped_truth` from the `state` record
+    of the same simulated instant (`t_s` equal to the microsecond: both processes stamp the HIL set's
+    `time_usec`) and the control record's `u_applied_m_s2` and `torque_nm`; ``inertia_kg_m2`` is the
+    controller's nominal diagonal inertia. NaN rows where no state record has that instant. None when the
+    records lack a field (`missing_truth_fields`: a recording older than the simulator's accelerations)."""
+    if missing_truth_fields(ctrl, state):
+        return None
+    tc, ts, n = ctrl.t_s, state.t_s, len(ctrl)
+    idx = np.full(n, -1)  # the state row of each control sample's instant
+    ok = np.isfinite(ts)
+    if ok.any():
+        keys, rows = np.round(ts[ok] * 1e6).astype(np.int64), np.flatnonzero(ok)
+        order = np.argsort(keys, kind="stable")
+        keys, rows = keys[order], rows[order]
+        tc_ok = np.isfinite(tc)
+        want = np.round(np.where(tc_ok, tc, 0.0) * 1e6).astype(np.int64)
+        i = np.minimum(np.searchsorted(keys, want), len(keys) - 1)
+        hit = tc_ok & (keys[i] == want)
+        idx[hit] = rows[i[hit]]
+    hit = idx >= 0
+
+    def at(name: str) -> np.ndarray:
+        out = np.full((n, 3), math.nan)
+        out[hit] = _rows3(state, name)[idx[hit]]
+        return out
+
+    eta, zeta = lumped_truth(at("a_ned_m_s2"), at("omega_dot_frd_rad_s2"), at("omega_frd_rad_s"),
+                             _rows3(ctrl, "u_applied_m_s2"), _rows3(ctrl, "torque_nm"), inertia_kg_m2)
+    return {"eta_true": eta, "zeta_true": zeta}

@@ -86,13 +86,22 @@ def error_panels(curves: list[tuple[np.ndarray, np.ndarray, str]], axes: tuple[s
 
 
 def moving_mean(t: np.ndarray, y: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(t, y) averaged over a centred window of ``window_s`` (the samples' own spacing); only full windows."""
+    """(t, y) averaged over a centred window of ``window_s`` (the samples' own spacing); only full windows.
+
+    A NaN sample (a record missing from a recording) is left out of its windows' means; a window of NaN only
+    is NaN."""
     if len(t) < 2:
         return t, y
     w = max(1, int(round(window_s / float(np.median(np.diff(t))))))
     if w > len(y):
         return t[:0], y[:0]
-    ym = np.convolve(y, np.ones(w) / w, mode="valid")
+    gap = np.isnan(y)
+    if gap.any():
+        n = np.convolve(~gap, np.ones(w), mode="valid")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ym = np.convolve(np.where(gap, 0.0, y), np.ones(w), mode="valid") / n
+    else:
+        ym = np.convolve(y, np.ones(w) / w, mode="valid")
     start = (w - 1) // 2
     return t[start:start + len(ym)], ym
 

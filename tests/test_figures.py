@@ -23,6 +23,25 @@ def test_moving_mean_against_closed_forms():
     assert figures.moving_mean(t[:10], t[:10], 1.0)[1].size == 0  # shorter than one window: nothing
 
 
+def test_moving_mean_leaves_missing_samples_out():
+    """A NaN (a record lost from a recording) is left out of the windows it falls in, not spread over them."""
+    t = np.arange(0.0, 4.0, 0.02)
+    y = 2.0 * t + 1.0
+    gap = y.copy()
+    gap[100] = np.nan
+    _, ym = figures.moving_mean(t, gap, 1.0)
+    _, full = figures.moving_mean(t, y, 1.0)
+    hit = np.arange(ym.size)[(np.arange(ym.size) <= 100) & (np.arange(ym.size) + 49 >= 100)]  # windows with it
+    assert hit.size == 50
+    mask = np.ones(ym.size, dtype=bool)
+    mask[hit] = False
+    np.testing.assert_allclose(ym[mask], full[mask], rtol=1e-12)  # the same means (summed, then divided)
+    for k in hit:  # the mean of the other 49 samples of the window
+        np.testing.assert_allclose(ym[k], (full[k] * 50 - y[100]) / 49, rtol=1e-12)
+    _, none = figures.moving_mean(t, np.full(t.size, np.nan), 1.0)
+    assert none.size == t.size - 49 and np.isnan(none).all()
+
+
 @pytest.fixture(scope="module")
 def captured(tmp_path_factory):
     """paper_figures over a short adaptive + PID flight, the figures kept open instead of only saved."""

@@ -347,3 +347,105 @@ def test_errors_exit_non_zero_with_a_reason(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         rp.main([str(rec), "--case", "case3"])
     assert e.value.code == 2
+
+
+# --- the estimates figure against the true lumped terms (Eqs. 16-17) ---------------------------------------
+
+INERTIA_NOM = np.array([8.1e-3, 8.1e-3, 14.2e-3])  # Table 2, the autopilot's nominal model
+
+
+def _truth_inputs(t: float) -> dict[str, list[float]]:
+    """Known state and control fields at t: v̇, Ω̇, Ω (state) and u (control)."""
+    return {
+        "a_ned_m_s2": [0.2 * math.sin(t), 0.1, -0.3 * math.cos(t)],
+        "omega_dot_frd_rad_s2": [1.0 * math.cos(t), 0.5, -0.2],
+        "omega_frd_rad_s": [0.5, -0.4, 0.3 * math.sin(t)],
+        "u_applied_m_s2": [0.05, -0.02 * t, 0.1],
+    }
+
+
+def _with_truth(recs: dict[str, list[dict]], drop_state_at: float | None = None) -> dict[str, list[dict]]:
+    for r in recs["state"]:
+        k = _truth_inputs(r["t_s"])
+        r.update(a_ned_m_s2=k["a_ned_m_s2"], omega_dot_frd_rad_s2=k["omega_dot_frd_rad_s2"],
+                 omega_frd_rad_s=k["omega_frd_rad_s"])
+    for r in recs["control"]:
+        r["u_applied_m_s2"] = _truth_inputs(r["t_s"])["u_applied_m_s2"]
+    if drop_state_at is not None:  # one state record lost in transit
+        recs["state"] = [r for r in recs["state"] if abs(r["t_s"] - drop_state_at) > 1e-9]
+    return recs
+
+
+@pytest.fixture
+def kept_figures(monkeypatch):
+    """{file name: figure} of every figure the report makes, kept open and not rendered (PNG writing is most of
+    a report's time; what is drawn is the same)."""
+    import matplotlib.pyplot as plt
+
+    from quadsil_common import figures
+
+    kept = {}
+
+    def keep(fig, path):
+        kept[path.name] = fig
+        return path
+
+    monkeypatch.setattr(figures, "save_figure", keep)
+    yield kept
+    for fig in kept.values():
+        plt.close(fig)
+
+
+def _estimate_lines(fig, axis: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    return {ln.get_label(): (np.asarray(ln.get_xdata()), np.asarray(ln.get_ydata())) for ln in fig.axes[axis].lines}
+
+
+def test_estimates_figure_draws_the_true_lumped_terms_from_the_records(tmp_path, kept_figures):
+    """η = v̇ − u and ζ = Ω̇ − Γ(Ω) − I_nom⁻¹τ per control sample, computed here by hand from the records of the
+    same instant (Γ row by row: −(q r (Iz − Iy)/Ix, r p (Ix − Iz)/Iy, p q (Iy − Ix)/Iz)); a lost state record
+    leaves its sample NaN and the 1 s mean goes on over the rest."""
+    from quadsil_common import figures
+
+    lost_s = 6.0
+    rec = write_recording(tmp_path / "rec", {1: [_with_truth(flight_records("adaptive"), drop_state_at=lost_s)]})
+    result, lines, _ = run_report(tmp_path, rec)
+    (f,) = result.flights
+    assert not any("true terms" in n for n in lines)
+    t = f.log["t_s"] + f.window_s[0]
+    want_eta, want_zeta = np.full((len(t), 3), math.nan), np.full((len(t), 3), math.nan)
+    ix, iy, iz = INERTIA_NOM
+    for k, tk in enumerate(t):
+        if abs(tk - lost_s) < 1e-9:
+            continue
+        i = _truth_inputs(tk)
+        p, q, r = i["omega_frd_rad_s"]
+        g = np.array([-q * r * (iz - iy) / ix, -r * p * (ix - iz) / iy, -p * q * (iy - ix) / iz])
+        want_eta[k] = np.array(i["a_ned_m_s2"]) - np.array(i["u_applied_m_s2"])
+        want_zeta[k] = np.array(i["omega_dot_frd_rad_s2"]) - g - TORQUE_NM / INERTIA_NOM  # over the legs
+    np.testing.assert_allclose(f.log["eta_true"], want_eta, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(f.log["zeta_true"], want_zeta, rtol=1e-12, atol=1e-12)
+    assert np.isnan(f.log["eta_true"]).any(axis=1).sum() == 1  # only the lost instant
+
+    fig = kept_figures["fig13_case2_estimates_sysid1_adaptive.png"]
+    for axis, est, true, sym in ((0, "eta_hat", "eta_true", "η"), (1, "zeta_hat", "zeta_true", "ζ")):
+        got = _estimate_lines(fig, axis)
+        assert len(got) == 6  # three estimates, three true 1 s means
+        for i, c in enumerate("xyz"):
+            np.testing.assert_array_equal(got[f"{sym}̂_{c}"][1], f.log[est][:, i])
+            tx, ty = got[f"{sym}_{c} (true, 1 s mean)"]
+            want_t, want_y = figures.moving_mean(f.log["t_s"], f.log[true][:, i], 1.0)
+            np.testing.assert_array_equal(tx, want_t)
+            np.testing.assert_array_equal(ty, want_y)
+            assert len(ty) == 401 - 50 + 1 and np.isfinite(ty).all()  # every full window, the lost one too
+
+
+def test_a_recording_without_the_accelerations_shows_the_estimates_alone(tmp_path, kept_figures):
+    """An older simulator published no v̇, Ω̇: the report still runs, draws η̂, ζ̂ only, and says why."""
+    rec = write_recording(tmp_path / "rec", {1: [flight_records("adaptive")]})
+    result, lines, _ = run_report(tmp_path, rec)
+    (f,) = result.flights
+    assert "eta_true" not in f.log
+    (note,) = [n for n in lines if "without their true terms" in n]
+    assert "state.a_ned_m_s2" in note and "control.u_applied_m_s2" in note, note
+    fig = kept_figures["fig13_case2_estimates_sysid1_adaptive.png"]
+    assert sorted(_estimate_lines(fig, 0)) == ["η̂_x", "η̂_y", "η̂_z"]
