@@ -20,12 +20,14 @@ import zenoh
 from test_telemetry_sil import RouterProcess, telemetry_args
 
 from gcs_scripts import report as rp
+from gcs_scripts.report_data import load_recording
 from gcs_scripts.telemetry import Recorder
 from quadsil_common.zenoh_config import client_config, free_local_port
 from simulator.scenario import load_scenario
 
 FLIGHT_S = 8.0  # simulated seconds of hover (the simulator's --duration)
 M_NOM, G = 0.85, 9.81  # Table 2, the autopilot's nominal model
+G_SIM = 9.81  # the plant's g (simulator.model.VehicleParams)
 WIND_N = np.array([1.0, 0.5, 0.0])
 
 
@@ -36,7 +38,7 @@ def oracle() -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def hover(module_vehicle_factory, tmp_path_factory):
-    """(report of the recording, wall seconds of the flight) of FLIGHT_S of recorded hover."""
+    """(report, wall seconds of the flight, the recording) of FLIGHT_S of recorded hover."""
     d = tmp_path_factory.mktemp("hover")
     router = RouterProcess(free_local_port(), d)
     router.start()
@@ -63,11 +65,29 @@ def hover(module_vehicle_factory, tmp_path_factory):
     finally:
         router.stop()
     result = rp.report(d / "rec", out_dir=d / "report", figures=False, out=lambda _s: None)
-    return result, wall
+    return result, wall, load_recording(d / "rec")
+
+
+def test_state_records_acceleration_is_the_specific_force_plus_gravity(hover):
+    """Two fields of one record from two code paths (the truth vector's specific force R^T(v̇ − g e3), and the
+    record's own derivative taken when it is due): v̇ = R f + g e3 in every airborne record, to rounding, so the
+    accelerations are of the record's instant, state and disturbance."""
+    _, _, rec = hover
+    st = rec.topic(1, "state")
+    air = ~np.array([bool(x) for x in st["landed"]])
+    assert air.sum() >= 0.9 * FLIGHT_S * 50  # the whole hover at 50 Hz
+    q = st["q_wxyz"][air]
+    w, x, y, z = q.T
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]).transpose(2, 0, 1)
+    a = np.einsum("nij,nj->ni", r, st["specific_force_frd_m_s2"][air]) + np.array([0.0, 0.0, G_SIM])
+    np.testing.assert_allclose(st["a_ned_m_s2"][air], a, atol=1e-9)
+    assert np.isfinite(st["omega_dot_frd_rad_s2"][air]).all() and np.ptp(st["omega_dot_frd_rad_s2"][air]) > 0
 
 
 def test_hover_true_eta_is_the_unmodelled_payload_and_wind(hover):
-    result, wall = hover
+    result, wall, _ = hover
     (f,) = result.flights
     assert f.controller == "adaptive"
     t = f.log["t_s"] + f.window_s[0]  # simulated time
@@ -83,15 +103,20 @@ def test_hover_true_eta_is_the_unmodelled_payload_and_wind(hover):
     print(f"\n{FLIGHT_S:g} s of hover simulated in {wall:.1f} s wall; mean η_true over the last 4 s {got.round(4)}, "
           f"η̂ at the end {eta_hat[-1].round(4)}; ζ_true mean {zeta[late].mean(axis=0).round(3)}, "
           f"std / (σ_τ/I) {ratio.round(3)}")
-    # measured (seed 0, lockstep: reproducible): (1.2048, 0.6036, 2.9624), within 2.7 % of the oracle; 1.5x that
-    np.testing.assert_allclose(got, want, rtol=0.04)
-    # η̂ starts at 0 and adapts towards it (Eq. 24; the offline loop's reaches 2.5 % of η after ~20 s): measured
-    # at 8 s 36 %, 36 %, 24 % of the way; bounds 1/1.5 of those, and no overshoot
+    # measured (seed 0, lockstep: reproducible for given gains): (1.181, 0.610, 2.966) with the shipped `default`
+    # preset, (1.205, 0.604, 2.962) with an earlier one: at most 0.029 m/s² off the oracle; bound 1.5x that
+    np.testing.assert_allclose(got, want, atol=0.045)
+    # η̂ starts at 0 and adapts towards it (Eq. 24): closer after 4 s than after 1 s, closer at the end than after
+    # 4 s, on every axis, and not past it. Measured at 8 s: 68 %, 70 %, 90 % of the way (24-36 % with the earlier
+    # preset: how far it gets is the gains', so no bound on it)
+    err = [np.abs(eta_hat[t >= s][0] - want) for s in (1.0, 4.0)] + [np.abs(eta_hat[-1] - want)]
+    assert ((err[1] < err[0]) & (err[2] < err[1])).all(), err
     frac = eta_hat[-1] / want
-    assert ((frac > np.array([0.24, 0.24, 0.16])) & (frac < 1.0)).all(), frac
+    assert (frac < 1.0).all(), frac
     # ζ (Eq. 17) has zero mean in a hover (no steady torque) and its spread is the torque disturbance through the
-    # true inertia, σ_τ/I (samples ~independent: held 10 ms, recorded every 20 ms). Measured std ratios 1.112,
-    # 1.068, 0.988 (the offline loop's 1.12, 1.13, 0.99: roll and pitch add the controller's reaction)
+    # true inertia, σ_τ/I (samples ~independent: held 10 ms, recorded every 20 ms). Measured std ratios 1.200,
+    # 1.139, 0.981 (1.112, 1.068, 0.988 with the earlier preset; the offline loop's 1.12, 1.13, 0.99: roll and
+    # pitch add the controller's reaction): at most 0.2 from 1; bounds 1.5x that
     se = zeta[late].std(axis=0) / np.sqrt(late.sum())
     assert (np.abs(zeta[late].mean(axis=0)) < 3.0 * se).all()
-    assert ((ratio > 0.9) & (ratio < 1.2)).all(), ratio
+    assert ((ratio > 0.7) & (ratio < 1.3)).all(), ratio
