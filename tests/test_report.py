@@ -74,8 +74,10 @@ def grid(t0_s: float = 0.0) -> np.ndarray:
     return t0_s + np.arange(int(round(T_END_S * RATE_HZ)) + 1) / RATE_HZ
 
 
-def flight_records(controller: str = "adaptive", amp_m: float = 0.3, t0_s: float = 0.0, with_mission=True):
-    """{topic: [record]} of one flight, simulated time offset by t0_s."""
+def flight_records(controller: str = "adaptive", amp_m: float = 0.3, t0_s: float = 0.0, with_mission=True,
+                   truth=True):
+    """{topic: [record]} of one flight, simulated time offset by t0_s; `truth`: with the plant's accelerations
+    and the applied u (`_truth_inputs`), as this simulator and autopilot publish (False: an older recording)."""
     out: dict[str, list[dict]] = {"control": [], "state": [], "motors": [], "status": [], "mission": []}
     for t_abs in grid(t0_s):
         t = round(t_abs - t0_s, 6)
@@ -164,7 +166,7 @@ def flight_records(controller: str = "adaptive", amp_m: float = 0.3, t0_s: float
             (TOUCHDOWN_S, {"event": "MissionComplete"}),
         ]
         out["mission"] = [{"schema": 1, "t_s": t0_s + t, **e} for t, e in events]
-    return out
+    return _with_truth(out) if truth else out
 
 
 def write_recording(directory: Path, vehicles: dict[int, list[dict[str, list[dict]]]]) -> Path:
@@ -364,15 +366,13 @@ def _truth_inputs(t: float) -> dict[str, list[float]]:
     }
 
 
-def _with_truth(recs: dict[str, list[dict]], drop_state_at: float | None = None) -> dict[str, list[dict]]:
+def _with_truth(recs: dict[str, list[dict]]) -> dict[str, list[dict]]:
     for r in recs["state"]:
         k = _truth_inputs(r["t_s"])
         r.update(a_ned_m_s2=k["a_ned_m_s2"], omega_dot_frd_rad_s2=k["omega_dot_frd_rad_s2"],
                  omega_frd_rad_s=k["omega_frd_rad_s"])
     for r in recs["control"]:
         r["u_applied_m_s2"] = _truth_inputs(r["t_s"])["u_applied_m_s2"]
-    if drop_state_at is not None:  # one state record lost in transit
-        recs["state"] = [r for r in recs["state"] if abs(r["t_s"] - drop_state_at) > 1e-9]
     return recs
 
 
@@ -407,7 +407,9 @@ def test_estimates_figure_draws_the_true_lumped_terms_from_the_records(tmp_path,
     from quadsil_common import figures
 
     lost_s = 6.0
-    rec = write_recording(tmp_path / "rec", {1: [_with_truth(flight_records("adaptive"), drop_state_at=lost_s)]})
+    recs = flight_records("adaptive")
+    recs["state"] = [r for r in recs["state"] if abs(r["t_s"] - lost_s) > 1e-9]  # one lost in transit
+    rec = write_recording(tmp_path / "rec", {1: [recs]})
     result, lines, _ = run_report(tmp_path, rec)
     (f,) = result.flights
     assert not any("true terms" in n for n in lines)
@@ -441,7 +443,7 @@ def test_estimates_figure_draws_the_true_lumped_terms_from_the_records(tmp_path,
 
 def test_a_recording_without_the_accelerations_shows_the_estimates_alone(tmp_path, kept_figures):
     """An older simulator published no v̇, Ω̇: the report still runs, draws η̂, ζ̂ only, and says why."""
-    rec = write_recording(tmp_path / "rec", {1: [flight_records("adaptive")]})
+    rec = write_recording(tmp_path / "rec", {1: [flight_records("adaptive", truth=False)]})
     result, lines, _ = run_report(tmp_path, rec)
     (f,) = result.flights
     assert "eta_true" not in f.log
