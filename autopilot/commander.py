@@ -156,10 +156,6 @@ def denied(reason: str) -> Decision:
     return Decision(mavlink.MAV_RESULT_DENIED, reason)
 
 
-def temporarily_rejected(reason: str) -> Decision:
-    return Decision(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, reason)
-
-
 class Snapshot(NamedTuple):
     """What the commander sees of the vehicle each control step (ground truth, NED)."""
 

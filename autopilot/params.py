@@ -413,8 +413,9 @@ class ParamStore:
             raise OSError(errno.ELOOP, "is a symlink (refused)", path)
         write_atomically(path, "\n".join(lines) + "\n")
 
-    def load(self, path: str | os.PathLike, *, allow_read_only: bool = False) -> list[str]:
-        """Apply a parameter file; returns one ``file:line: why`` per bad line (good lines apply).
+    def load(self, path: str | os.PathLike) -> list[str]:
+        """Apply a parameter file; returns one ``file:line: why`` per bad line (good lines apply; a read-only
+        parameter is never changed by a file, as by PARAM_SET).
 
         Never raises: a file that cannot be read (missing, a directory, a symlink, not UTF-8, larger than
         ``PARAM_FILE_MAX`` bytes) is one problem ``file: why`` and changes nothing."""
@@ -433,7 +434,7 @@ class ParamStore:
                 problems.append(f"{where}: unknown parameter {name[:NAME_MAX * 2]!r}")
                 continue
             d = self.table.decl(name)
-            if d.read_only and not allow_read_only:
+            if d.read_only:
                 if raw != self.values[name]:
                     problems.append(f"{where}: {name} is read-only, kept {self.values[name]:g}")
                 continue
