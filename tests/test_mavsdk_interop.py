@@ -84,6 +84,21 @@ class Drone:
                 f"{what}: not within {sim_s} s simulated (ned {self.ned()}, mode {self.tel.flight_mode()!r})")
             time.sleep(0.01)
 
+    def settle(self, pred, for_s: float, sim_s: float, what: str) -> None:
+        """Wait until ``pred`` has held on every poll for ``for_s`` simulated seconds in a row (a transient that
+        passes through the target does not count), failing after ``sim_s`` simulated seconds."""
+        since = [None]
+
+        def held():
+            now = self.t()
+            if not pred():
+                since[0] = None
+                return False
+            since[0] = now if since[0] is None else since[0]
+            return now - since[0] >= for_s
+
+        self.wait(held, sim_s, what)
+
     def hold_for(self, sim_s: float) -> float:
         """Let ``sim_s`` simulated seconds pass; the simulated time elapsed."""
         t0 = self.t()
@@ -151,21 +166,24 @@ def test_offboard_examples_fly_as_on_px4(drone):
     d.wait(lambda: np.linalg.norm(d.ned() - [3.0, 0.0, -2.0]) < 0.15 and abs(d.yaw_deg() - 90.0) < 3.0,
            20.0, "position 3 m north, yaw 90")
 
-    # velocity NED: 0.5 m/s north, facing east: up to speed (when MAVSDK's stream switches lands in simulated
-    # time depends on the wall clock at --speed 4, so no fixed delay), 0.5 s more, then the mean over 2 s
+    # velocity NED: 0.5 m/s north, facing east: settled at speed (when MAVSDK's stream switches lands in simulated
+    # time depends on the wall clock at --speed 4, so no fixed delay; the first pass through 0.5 m/s is the
+    # acceleration's overshoot, after which a mean over 2 s once gave 0.27 m/s), then the mean over 2 s
     off.set_velocity_ned(VelocityNedYaw(0.5, 0.0, 0.0, 90.0))
-    d.wait(lambda: abs(d.vel()[0] - 0.5) < 0.05, 10.0, "up to 0.5 m/s north")
-    d.hold_for(0.5)
+    d.settle(lambda: np.linalg.norm(d.vel()[:2] - [0.5, 0.0]) < 0.1, 0.5, 10.0, "settled at 0.5 m/s north")
     assert d.mean_velocity(2.0) == pytest.approx([0.5, 0.0, 0.0], abs=0.05)
 
     # a change of direction: the velocity is flown as a moving position reference, so the vehicle first closes
-    # the distance it trailed by (measured: 0.75 m/s east peak, -0.27 north, settled within 2 s), then tracks
+    # the distance it trailed by (measured: 0.75 m/s east peak, -0.27 north, settled within 2 s), then tracks.
+    # When MAVSDK's new setpoints reach the vehicle depends on the wall clock, so the mean is taken once the
+    # velocity has stayed within 0.1 m/s of the target for 0.5 s (a transient passing through it does not count;
+    # a fixed 2.5 s wait once caught its tail: 0.0705 m/s off)
     off.set_velocity_ned(VelocityNedYaw(0.0, 0.5, 0.0, 90.0))
-    d.hold_for(2.5)
+    d.settle(lambda: np.linalg.norm(d.vel()[:2] - [0.0, 0.5]) < 0.1, 0.5, 10.0, "settled at 0.5 m/s east")
     assert d.mean_velocity(2.0) == pytest.approx([0.0, 0.5, 0.0], abs=0.05)
     # velocity body: 0.5 m/s to the right while facing east is 0.5 m/s south
     off.set_velocity_body(VelocityBodyYawspeed(0.0, 0.5, 0.0, 0.0))
-    d.hold_for(2.5)
+    d.settle(lambda: np.linalg.norm(d.vel()[:2] - [-0.5, 0.0]) < 0.1, 0.5, 10.0, "settled at 0.5 m/s south")
     assert d.mean_velocity(2.0) == pytest.approx([-0.5, 0.0, 0.0], abs=0.05)
     off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
     d.hold_for(2.5)
