@@ -56,9 +56,23 @@ def case1_ned(t_s: float) -> tuple[np.ndarray, float]:
     return np.array([x, y, 0.0]), 0.0
 
 
+YAW_TURN_S = CASE_DURATION_S  # case1_yaw: one full turn of ψ_d over the mission
+
+
+def case1_yaw_ned(t_s: float) -> tuple[np.ndarray, float]:
+    """Case study 1 with a changing desired yaw, as quadsil defines it (the seed gives no ψ_d for Eq. 55, only
+    that one is given): the square of :func:`case1_ned` while ψ_d turns at a constant π/80 rad/s (2.25 °/s), one
+    full turn in the 160 s, wrapped to (−π, π]. Heading and path direction then differ by every angle in turn,
+    and ψ_d crosses ±π at t = 80 s (the controller unwraps it, Eqs. 30–31 take any ψ_d)."""
+    p, _ = case1_ned(t_s)
+    psi = 2.0 * np.pi * t_s / YAW_TURN_S
+    return p, float(np.pi - (np.pi - psi) % (2.0 * np.pi))
+
+
 def hover_ned(t_s: float) -> tuple[np.ndarray, float]:  # noqa: ARG001
     return np.zeros(3), 0.0
 
 
-TRAJECTORIES = {"case1": case1_ned, "case2": case2_ned, "hover": hover_ned}
-CASES = ("case1", "case2")  # the paper's two case studies (Section 5), in its order
+TRAJECTORIES = {"case1": case1_ned, "case2": case2_ned, "case1_yaw": case1_yaw_ned, "hover": hover_ned}
+CASES = ("case1", "case2")  # the paper's two case studies (Section 5), in its order; flown as missions too
+OFFLINE_CASES = (*CASES, "case1_yaw")  # what `quadsil paper` flies (case1_yaw offline only: no mission yaw)

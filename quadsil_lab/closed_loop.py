@@ -128,8 +128,14 @@ class RunResult:
 
 def reference_table(case: str, t_s: np.ndarray) -> np.ndarray:
     """P_d(t) for every control step (rows), NED."""
+    return reference_rows(case, t_s)[0]
+
+
+def reference_rows(case: str, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """P_d(t) (rows, NED) and ψ_d(t) (rad) for every control step."""
     fn = trajectories.TRAJECTORIES[case]
-    return np.array([fn(float(t))[0] for t in t_s])
+    rows = [fn(float(t)) for t in t_s]
+    return np.array([p for p, _ in rows]).reshape(len(rows), 3), np.array([psi for _, psi in rows], dtype=np.float64)
 
 
 def resolve_scenario(scenario: str | Scenario, seed: int | None) -> Scenario:
@@ -159,11 +165,16 @@ def run_case(
     reference: np.ndarray | None = None,
     divergence_m: float = 50.0,
     compiled: bool | None = None,
+    ideal_actuators: bool = False,
 ) -> RunResult:
-    """Fly ``case``'s P_d(t) with one controller; metrics over the whole run (the rectangle's legs).
+    """Fly ``case``'s P_d(t), ψ_d(t) with one controller; metrics over the whole run (the rectangle's legs).
 
+    ``reference``: P_d rows (n, 3) with ψ_d = 0, or (n, 4) rows (north, east, down, ψ_d) instead of the case's.
     ``compiled``: None (default) takes the compiled loop unless the scenario schedules faults or payload
-    changes; False forces the step-by-step loop (the same flight, bit for bit; slower)."""
+    changes, or ``ideal_actuators`` is set; False forces the step-by-step loop (the same flight, bit for bit).
+    ``ideal_actuators``: the paper's Section 4 assumption, T and τ applied as commanded: before each control
+    period the rotors are set to the steady speed of their commanded voltage (Eq. 12 with ω̇ = 0), so they hold
+    it through the period and no motor lag is left; the voltage limit stays. Step by step only."""
     sc = resolve_scenario(scenario, seed)
     plant = Plant(sc)
     dt = 1.0 / control_rate_hz
@@ -173,10 +184,13 @@ def run_case(
         raise ValueError(f"log_every must be a whole number >= 1, got {log_every!r}")
     if reference is not None:
         reference = np.asarray(reference, dtype=np.float64)
-        if reference.shape != (n, 3):  # the compiled loop indexes it without bounds checks
-            raise ValueError(f"reference must have one NED row per control step, shape ({n}, 3); "
-                             f"got {reference.shape}")
-    p_ref = reference if reference is not None else reference_table(case, t_grid)
+        if reference.shape not in ((n, 3), (n, 4)):  # the compiled loop indexes it without bounds checks
+            raise ValueError(f"reference must have one row per control step, shape ({n}, 3) or ({n}, 4) with "
+                             f"ψ_d; got {reference.shape}")
+        p_ref = np.ascontiguousarray(reference[:, :3])
+        psi_ref = np.ascontiguousarray(reference[:, 3]) if reference.shape[1] == 4 else np.zeros(n)
+    else:
+        p_ref, psi_ref = reference_rows(case, t_grid)
     p0 = plant.x[0:3].copy()
     p_ref = p_ref + p0  # trajectories start at the vehicle's initial position (the paper's p0 = 0)
     ctrl = make_controller(kind, preset=preset, overrides=overrides, dt_s=dt)
@@ -184,19 +198,24 @@ def run_case(
     # as the autopilot takes over an airborne vehicle (ControllerHost.reset): the rotor observer at the nominal
     # hover speed (the airborne plant starts there); landed, at rest
     rotor = hover_rotor_rad_s(ctrl) if sc.airborne else 0.0
-    ctrl.reset(meas, Reference(p_ref[0], 0.0), rotor_rad_s=np.full(4, rotor))
+    ctrl.reset(meas, Reference(p_ref[0], float(psi_ref[0])), rotor_rad_s=np.full(4, rotor))
     k_e = plant_param(plant, "k_e")
     r_dc = plant_param(plant, "r_dc")
     v_max = plant_param(plant, "v_max")
     only_gusts = all(isinstance(e, GustEvent) for e in sc.events)
     if compiled is None:
-        compiled = only_gusts  # faults and payload changes are applied by the Plant, step by step
+        compiled = only_gusts and not ideal_actuators  # faults and payload changes: the Plant, step by step
     elif compiled and not only_gusts:
         raise ValueError("the compiled loop applies no scheduled faults or payload changes; use compiled=False")
-    fly = _fly_compiled if compiled else _fly_stepwise
+    elif compiled and ideal_actuators:
+        raise ValueError("ideal actuators fly step by step only; use compiled=False or None")
     t0 = time.perf_counter()
-    arr, power, k, diverged = fly(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, progress,
-                                  k_e, r_dc, v_max)
+    if compiled:
+        arr, power, k, diverged = _fly_compiled(plant, ctrl, p_ref, psi_ref, t_grid, kind, log_every, divergence_m,
+                                                progress, k_e, r_dc, v_max)
+    else:
+        arr, power, k, diverged = _fly_stepwise(plant, ctrl, p_ref, psi_ref, t_grid, kind, log_every, divergence_m,
+                                                progress, k_e, r_dc, v_max, ideal_actuators)
     wall = time.perf_counter() - t0
     m = tracking_metrics(arr["p"], arr["p_d"], arr["euler"], arr["euler_d"], arr["torque_nm"],
                          power[: k + 1], dt)
@@ -206,7 +225,8 @@ def run_case(
     return RunResult(case, kind, preset, name, m, arr, wall, (k + 1) * dt, diverged)
 
 
-def _fly_stepwise(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, progress, k_e, r_dc, v_max):
+def _fly_stepwise(plant, ctrl, p_ref, psi_ref, t_grid, kind, log_every, divergence_m, progress, k_e, r_dc, v_max,
+                  ideal_actuators=False):
     """The loop step by step through Plant.advance and Controller.step: (log arrays, power, last k, diverged)."""
     n = len(t_grid)
     dt = ctrl.dt_s
@@ -215,11 +235,15 @@ def _fly_stepwise(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, pro
     diverged = False
     inertia = ctrl.kernel_inputs()[2][N_IX:N_IX + 3]
     for k in range(n):
-        ref = Reference(p_ref[k], 0.0)
+        ref = Reference(p_ref[k], float(psi_ref[k]))
         meas = measurement_of(plant.x)
         cmd = ctrl.step(meas, ref)
         applied = wire_motor_cmd(cmd.motor_cmd)
         volts = applied * v_max
+        if ideal_actuators:  # the rotors at their commanded steady speed at once (Eq. 12, ω̇ = 0): no lag
+            x_ideal = plant.x.copy()
+            x_ideal[13:17] = [plant.params.steady_rotor_speed_rad_s(v) for v in volts]
+            plant.x = x_ideal
         omega_r = plant.x[13:17]
         power[k] = motor_power_w(volts, omega_r, k_e, r_dc)
         if k % log_every == 0:
@@ -261,8 +285,8 @@ _SPAN_STEPS = 1250  # control steps per compiled call (5 s at 250 Hz): the progr
 
 
 @jit
-def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_phys, dt_us, n_phys, t_us, hold_us,
-              forces, torques, gust, gust_on, ground_z, ground_on, v_max, k_e, r_dc, log_every, show_estimates,
+def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, psi_ref, x, P, dt_phys, dt_us, n_phys, t_us,
+              hold_us, forces, torques, gust, gust_on, ground_z, ground_on, v_max, k_e, r_dc, log_every, show_estimates,
               divergence_m, power, log):
     """Control steps k0..k1-1 of :func:`_fly_stepwise`, the same arithmetic in one call: the float32 ODOMETRY
     measurement (state_source), one controller step (Eqs. 16–52), the wire's float32 motor command, the plant's
@@ -287,7 +311,8 @@ def _fly_span(k0, k1, kind, g, nom, st, st_next, dt_ctrl, att, p_ref, x, P, dt_p
         for i in range(4):
             src[3 + i] = np.float32(x[6 + i])
         measurement_rows_into(src, m)
-        control_step_into(kind, g, nom, st, m[0], m[1], m[2], m[3], p_ref[k], 0.0, dt_ctrl, att, st_next, out)
+        control_step_into(kind, g, nom, st, m[0], m[1], m[2], m[3], p_ref[k], psi_ref[k], dt_ctrl, att,
+                          st_next, out)
         for i in range(st.shape[0]):
             st[i] = st_next[i]
         for i in range(4):  # wire_motor_cmd: float32, then np.fmin(np.fmax(c, 0), 1) (NaN -> 0, -0.0 kept)
@@ -360,7 +385,7 @@ def _gust_schedule(plant: Plant, n: int, ctrl_us: int) -> tuple[np.ndarray, np.n
     return gust, on
 
 
-def _fly_compiled(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, progress, k_e, r_dc, v_max):
+def _fly_compiled(plant, ctrl, p_ref, psi_ref, t_grid, kind, log_every, divergence_m, progress, k_e, r_dc, v_max):
     """:func:`_fly_stepwise` through :func:`_fly_span`; the plant object is left at t = 0."""
     n = len(t_grid)
     code, g, nom, st, dt = ctrl.kernel_inputs()
@@ -380,7 +405,7 @@ def _fly_compiled(plant, ctrl, p_ref, t_grid, kind, log_every, divergence_m, pro
         if progress is not None:
             progress(k0 / n)
         k, diverged, t_us = _fly_span(
-            k0, min(n, k0 + _SPAN_STEPS), code, g, nom, st, st_next, dt, att, p_ref, x, plant.P, plant.dt_s,
+            k0, min(n, k0 + _SPAN_STEPS), code, g, nom, st, st_next, dt, att, p_ref, psi_ref, x, plant.P, plant.dt_s,
             plant.dt_usec, n_phys, t_us, hold_us, forces, torques, gust, gust_on, plant.ground_z_ned_m,
             plant.ground_on, v_max, k_e, r_dc, log_every, show, divergence_m, power, log,
         )

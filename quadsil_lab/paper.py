@@ -20,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from autopilot.control import KINDS
-from autopilot.trajectories import CASES
+from autopilot.trajectories import OFFLINE_CASES
 from quadsil_common.cli_logging import add_verbosity, setup_logging, show_progress
 from quadsil_lab.closed_loop import run_case
 from simulator.scenario import load_scenario
@@ -54,22 +54,23 @@ def format_table(rows: list[tuple]) -> str:
 def degradation_table(results) -> str:
     """How much each controller's RMS position error grows from the paper scenario to payload + wind."""
     by = {(r.case, r.scenario, r.kind, r.preset): r.metrics.rms_pos_err_m for r in results}
-    lines = ["case   controller   preset   rms_pos paper [m]  rms_pos payload+wind [m]  ratio"]
+    cw = max([4] + [len(r.case) for r in results])  # case1_yaw is wider than case1
+    lines = [f"{'case':{cw}s} controller   preset   rms_pos paper [m]  rms_pos payload+wind [m]  ratio"]
     for (case, sc, kind, preset), v in sorted(by.items()):
         if sc != "paper" or (case, "payload_wind", kind, preset) not in by:
             continue
         w = by[(case, "payload_wind", kind, preset)]
         if math.isinf(v) or math.isinf(w):
-            lines.append(f"{case:6s} {kind:12s} {preset:8s} {'diverged' if math.isinf(v) else f'{v:.3f}':>17s}  "
+            lines.append(f"{case:{cw}s} {kind:12s} {preset:8s} {'diverged' if math.isinf(v) else f'{v:.3f}':>17s}  "
                          f"{'diverged' if math.isinf(w) else f'{w:.3f}':>24s}      -")
             continue
-        lines.append(f"{case:6s} {kind:12s} {preset:8s} {v:17.3f}  {w:24.3f}  {w / v:5.2f}")
+        lines.append(f"{case:{cw}s} {kind:12s} {preset:8s} {v:17.3f}  {w:24.3f}  {w / v:5.2f}")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadsil paper", description=__doc__)
-    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    ap.add_argument("--cases", nargs="+", default=list(OFFLINE_CASES), choices=OFFLINE_CASES)
     ap.add_argument("--controllers", nargs="+", default=list(KINDS), choices=KINDS)
     ap.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
@@ -134,8 +135,9 @@ def main(argv: list[str] | None = None) -> int:
 
 # Evidence for the gap between the paper's gains and its claims: start from the `paper` adaptive preset and change
 # one thing at a time (then all together) on case study 2. A row is (label, parameter overrides, scenario
-# changes); the last rows separate the paper's assumptions from quadsil's additions: the disturbance (off, or its
-# hold period, which the paper does not give and which scales the noise's low-frequency power) and a fast ζ̂.
+# changes[, run_case options]); the last rows separate the paper's assumptions from quadsil's additions: the
+# disturbance (off, or its hold period, which the paper does not give and which scales the noise's low-frequency
+# power), a fast ζ̂, and ideal actuators (T and τ applied as commanded, the paper's Section 4: no motor lag).
 _BS = {"BS_K1_RP": 8.0, "BS_K2_RP": 25.0, "BS_K1_Y": 3.0, "BS_K2_Y": 8.0}
 _TD = {"TD_R_ATT": 400.0, "TD_R_RATE": 2000.0}
 ABLATION = (
@@ -152,6 +154,9 @@ ABLATION = (
     ("no disturbance (d_t = d_r = 0)", {}, {"force_sigma_n": 0.0, "torque_sigma_nm": 0.0}),
     ("disturbance held 1 ms (quadsil: 10 ms)", {}, {"disturbance_hold_s": 0.001}),
     ("disturbance held 50 ms", {}, {"disturbance_hold_s": 0.05}),
+    ("ideal actuators (no motor lag)", {}, {}, {"ideal_actuators": True}),
+    ("ideal actuators, no disturbance", {}, {"force_sigma_n": 0.0, "torque_sigma_nm": 0.0},
+     {"ideal_actuators": True}),
 )
 
 
@@ -169,7 +174,7 @@ def attitude_error_poles(k1: float, k2: float, drag_over_inertia: float) -> np.n
 
 def ablation_main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="quadsil paper-ablation")
-    ap.add_argument("--case", default="case2", choices=CASES)
+    ap.add_argument("--case", default="case2", choices=OFFLINE_CASES)
     ap.add_argument("--duration", type=float, default=160.0)
     ap.add_argument("--seeds", type=int, default=5, help="disturbance seeds 0..N-1 per row (default 5)")
     add_verbosity(ap)
@@ -190,9 +195,10 @@ def ablation_main(argv: list[str] | None = None) -> int:
     print(f"{'variant':48s} {'diverged':>12s} {'rms_pos_m':>10s} {'max_pos_m':>10s} {'rms_att_deg':>11s}")
     base = load_scenario("paper")
     with tqdm(ABLATION, unit="row", file=sys.stderr, disable=not show_progress(a), dynamic_ncols=True) as bar:
-        for label, ov, changes in bar:
+        for label, ov, changes, *opts in bar:
             sc = dataclasses.replace(base, **changes) if changes else base
-            runs = [run_case(a.case, "adaptive", "paper", sc, duration_s=a.duration, seed=k, overrides=ov)
+            kw = opts[0] if opts else {}
+            runs = [run_case(a.case, "adaptive", "paper", sc, duration_s=a.duration, seed=k, overrides=ov, **kw)
                     for k in range(a.seeds)]
             div = [r for r in runs if r.diverged]
             ok = [r.metrics for r in runs if not r.diverged]

@@ -11,7 +11,9 @@ best point: local) or ``cma`` (CMA-ES from the `cma` package, bounded, populatio
 ``--cma-seed``: global). Either spends ``--evals × --rounds`` evaluations per kind.
 
 Seeds: one evaluation flies the training trajectory once per training seed (``--train-seeds``, disturbance
-streams the case studies do not use) and averages the costs; the result is then scored on held-out test seeds
+streams the case studies do not use) and per scenario (``--scenarios``, default ``paper``; ``paper payload_wind``
+adds the heavier vehicle in wind, so the cost asks for robustness to a bias as well) and averages the costs;
+the result is then scored on held-out test seeds
 (``--test-seeds``) that the optimizer never saw, as are the start point and the shipped `default` preset.
 
 Cost (lower is better): RMS position error + 0.2 · max position error + 0.1 · RMS torque [N·m] (the last term
@@ -98,11 +100,11 @@ def training_reference(rate_hz: float = CONTROL_RATE_HZ) -> np.ndarray:
     return np.array(rows)
 
 
-def flight_cost(kind: str, values: dict, ref: np.ndarray, seed: int) -> float:
-    """The cost of one flight of the training trajectory with disturbance seed ``seed``, ``values`` over the
-    `default` preset (every tuned gain is in ``values``, the preset holds no others)."""
+def flight_cost(kind: str, values: dict, ref: np.ndarray, seed: int, scenario: str = "paper") -> float:
+    """The cost of one flight of the training trajectory in ``scenario`` with disturbance seed ``seed``,
+    ``values`` over the `default` preset (every tuned gain is in ``values``, the preset holds no others)."""
     duration = len(ref) / CONTROL_RATE_HZ
-    r = run_case("train", kind, "default", "paper", duration_s=duration, seed=seed, overrides=values,
+    r = run_case("train", kind, "default", scenario, duration_s=duration, seed=seed, overrides=values,
                  reference=ref, log_every=5)
     if r.diverged:
         return 100.0 + (1.0 - r.sim_s / duration)
@@ -110,9 +112,9 @@ def flight_cost(kind: str, values: dict, ref: np.ndarray, seed: int) -> float:
     return m.rms_pos_err_m + 0.2 * m.max_pos_err_m + 0.1 * m.rms_torque_nm
 
 
-def cost_of(kind: str, values: dict, ref: np.ndarray, seeds=(TRAIN_SEED,)) -> float:
-    """The mean flight cost over ``seeds``."""
-    return float(np.mean([flight_cost(kind, values, ref, s) for s in seeds]))
+def cost_of(kind: str, values: dict, ref: np.ndarray, seeds=(TRAIN_SEED,), scenarios=("paper",)) -> float:
+    """The mean flight cost over ``scenarios`` × ``seeds``."""
+    return float(np.mean([flight_cost(kind, values, ref, s, sc) for sc in scenarios for s in seeds]))
 
 
 def _bounds(name: str) -> tuple[float, float]:
@@ -130,8 +132,9 @@ def start_values(kind: str, start: str = "table") -> dict[str, float]:
 class _Objective:
     """Log-gain vector → mean training cost; counts evaluations (``tick()`` after each) and keeps the best point."""
 
-    def __init__(self, kind: str, ref: np.ndarray, seeds, log, tick=None):
+    def __init__(self, kind: str, ref: np.ndarray, seeds, log, tick=None, scenarios=("paper",)):
         self.kind, self.ref, self.seeds, self.log, self.tick = kind, ref, tuple(seeds), log, tick
+        self.scenarios = tuple(scenarios)
         self.names = TUNED[kind]
         self.evals = 0
         self.best = {"cost": math.inf, "values": None, "x": None}
@@ -142,7 +145,7 @@ class _Objective:
     def __call__(self, x) -> float:
         values = self.values(x)
         try:
-            c = cost_of(self.kind, values, self.ref, self.seeds)
+            c = cost_of(self.kind, values, self.ref, self.seeds, self.scenarios)
         except ValueError:  # outside a gain's declared range
             c = 1e3
         self.evals += 1
@@ -155,10 +158,10 @@ class _Objective:
 
 
 def tune_kind(kind: str, max_evals: int, ref: np.ndarray, rounds: int = 2, log=print, seeds=(TRAIN_SEED,),
-              start: str = "table", tick=None) -> dict:
+              start: str = "table", tick=None, scenarios=("paper",)) -> dict:
     """Bounded Nelder–Mead in log-gain space, restarted ``rounds`` times from the best point (a fresh simplex
     escapes the collapsed one); ``max_evals`` closed-loop evaluations per round."""
-    f = _Objective(kind, ref, seeds, log, tick)
+    f = _Objective(kind, ref, seeds, log, tick, scenarios)
     x = np.array([math.log(max(v, 1e-3)) for v in start_values(kind, start).values()])
     bounds = [_bounds(n) for n in f.names]
     lo, hi = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
@@ -175,10 +178,10 @@ def tune_kind(kind: str, max_evals: int, ref: np.ndarray, rounds: int = 2, log=p
 
 def tune_kind_cma(kind: str, budget: int, ref: np.ndarray, seeds=TRAIN_SEEDS, popsize: int = 8,
                   sigma0: float = SIMPLEX_STEP, cma_seed: int = 1, start: str = "table", log=print,
-                  tick=None) -> dict:
+                  tick=None, scenarios=("paper",)) -> dict:
     """CMA-ES in log-gain space within the gains' declared ranges: at most ``budget`` evaluations (whole
     generations of ``popsize``), step size ``sigma0`` (0.5 = ×1.65 per gain), seeded by ``cma_seed``."""
-    f = _Objective(kind, ref, seeds, log, tick)
+    f = _Objective(kind, ref, seeds, log, tick, scenarios)
     x0 = np.array([math.log(max(v, 1e-3)) for v in start_values(kind, start).values()])
     bounds = [_bounds(n) for n in f.names]
     c0 = f(x0)
@@ -191,9 +194,9 @@ def tune_kind_cma(kind: str, budget: int, ref: np.ndarray, seeds=TRAIN_SEEDS, po
     return {"cost": f.best["cost"], "start_cost": c0, "evaluations": f.evals, "values": f.best["values"]}
 
 
-def held_out(kind: str, values: dict, ref: np.ndarray, seeds=TEST_SEEDS) -> float:
-    """The mean cost on the held-out test seeds."""
-    return cost_of(kind, values, ref, seeds)
+def held_out(kind: str, values: dict, ref: np.ndarray, seeds=TEST_SEEDS, scenarios=("paper",)) -> float:
+    """The mean cost on the held-out test seeds (in the training scenarios)."""
+    return cost_of(kind, values, ref, seeds, scenarios)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -206,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
                     "cma: the budget is evals x rounds")
     ap.add_argument("--train-seeds", type=int, nargs="+", default=list(TRAIN_SEEDS))
     ap.add_argument("--test-seeds", type=int, nargs="+", default=list(TEST_SEEDS))
+    ap.add_argument("--scenarios", nargs="+", default=["paper"], metavar="SCENARIO",
+                    help="scenarios every evaluation flies (the cost is the mean over scenarios x seeds); e.g. "
+                    "paper payload_wind tunes for the nominal vehicle and a heavier one in wind together")
     ap.add_argument("--start", choices=("table", "default"), default="table",
                     help="start point: the gain table's defaults or the shipped default preset")
     ap.add_argument("--popsize", type=int, default=8, help="cma population size")
@@ -221,16 +227,25 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--evals, --rounds must be >= 1, --popsize >= 2, 0 < --sigma0 < 10")
     if set(a.train_seeds) & set(a.test_seeds):
         ap.error("training and test seeds must differ (the test set is held out)")
+    from simulator.scenario import load_scenario
+
+    for sc in a.scenarios:
+        try:
+            load_scenario(sc)
+        except (ValueError, OSError, KeyError) as e:
+            ap.error(f"--scenarios: {e}")
     ref = training_reference()
     budget = a.evals * a.rounds
     log.info(f"training trajectory: {len(ref) / CONTROL_RATE_HZ:.1f} s, {len(TRAIN_LEGS)} legs; {a.optimizer}, "
-             f"{budget} evaluations per controller x {len(a.train_seeds)} training seeds {a.train_seeds}; "
+             f"{budget} evaluations per controller x {len(a.train_seeds)} training seeds {a.train_seeds} x "
+             f"scenarios {a.scenarios}; "
              f"held-out test seeds {a.test_seeds}")
     base = a.write if a.write is not None and a.write.exists() else G.TUNED_FILE
     result = json.loads(base.read_text()) if base.exists() else {}
     command = ("quadsil tune" + (f" --write {a.write}" if a.write else "") + f" --optimizer {a.optimizer}"
                f" --evals {a.evals} --rounds {a.rounds} --start {a.start}"
                f" --train-seeds {' '.join(map(str, a.train_seeds))} --test-seeds {' '.join(map(str, a.test_seeds))}"
+               + (f" --scenarios {' '.join(a.scenarios)}" if a.scenarios != ["paper"] else "")
                + (f" --popsize {a.popsize} --sigma0 {a.sigma0:g} --cma-seed {a.cma_seed}"
                   if a.optimizer == "cma" else ""))
     t0 = time.perf_counter()
@@ -247,21 +262,22 @@ def main(argv: list[str] | None = None) -> int:
             tk = time.perf_counter()
             if a.optimizer == "cma":
                 r = tune_kind_cma(kind, budget, ref, a.train_seeds, a.popsize, a.sigma0, a.cma_seed, a.start,
-                                  log=log.info, tick=tick)
+                                  log=log.info, tick=tick, scenarios=a.scenarios)
             else:
                 r = tune_kind(kind, a.evals, ref, a.rounds, seeds=a.train_seeds, start=a.start, log=log.info,
-                              tick=tick)
+                              tick=tick, scenarios=a.scenarios)
             bar.n = i * per_kind + budget + 1  # Nelder-Mead may end a few evaluations off its budget
             start = start_values(kind, a.start) | FIXED
-            r["test_cost"] = held_out(kind, r["values"], ref, a.test_seeds)
+            r["test_cost"] = held_out(kind, r["values"], ref, a.test_seeds, a.scenarios)
             tick()
-            r["start_test_cost"] = held_out(kind, start, ref, a.test_seeds)
+            r["start_test_cost"] = held_out(kind, start, ref, a.test_seeds, a.scenarios)
             tick()
             incumbent_test = held_out(kind, {n: G.preset_values("default", kind)[n] for n in TUNED[kind]} | FIXED,
-                                      ref, a.test_seeds)
+                                      ref, a.test_seeds, a.scenarios)
             tick()
             r.update(optimizer=a.optimizer, command=command, train_seeds=list(a.train_seeds),
-                     test_seeds=list(a.test_seeds), wall_s=round(time.perf_counter() - tk, 1))
+                     test_seeds=list(a.test_seeds), scenarios=list(a.scenarios),
+                     wall_s=round(time.perf_counter() - tk, 1))
             better = r["test_cost"] < incumbent_test
             product(f"{kind}: train {r['start_cost']:.4f} -> {r['cost']:.4f} in {r['evaluations']} evaluations; "
                     f"test {r['start_test_cost']:.4f} -> {r['test_cost']:.4f} (shipped default: "
@@ -278,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
     result["_about"] = {
         "command": command,
         "optimizer": "each kind's entry names its optimizer, seeds and command",
-        "cost": "mean over the seeds of rms_pos_m + 0.2 max_pos_m + 0.1 rms_torque_nm on the training trajectory",
+        "cost": "mean over the scenarios x seeds of rms_pos_m + 0.2 max_pos_m + 0.1 rms_torque_nm on the training "
+                "trajectory",
     }
     log.info("tuning took %.0f s", time.perf_counter() - t0)
     if a.write is not None:

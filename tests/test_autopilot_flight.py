@@ -444,24 +444,26 @@ def test_altitude_mode_holds_altitude_not_position_and_the_sticks_tilt():
     """PX4's Altitude mode (ALTCTL, issue 12) over MANUAL_CONTROL, flown by the real controller on the plant: full
     throttle climbs, mid throttle holds the altitude, centred sticks level the vehicle and it drifts with the wind
     (Position mode, the oracle, holds against the same wind), full forward stick is MPC_MAN_TILT_MAX of pitch.
-    Measured (seed 0, 0.4 N of wind): 1.78 m climbed in 1 s; in the last second of 4.5 s at mid throttle the
-    altitude within 0.021 m of its reference; 2.8 m of drift in 2 s against Position mode's 0.037 m."""
+    Measured (seed 0, 0.4 N of wind, the default adaptive preset): 1.71 m climbed in 1 s; in the last second of
+    6 s at mid throttle the altitude within 0.0132 m of its reference; over those 2 s (after the climb's
+    overshoot has settled: Position mode is still returning from it 2.5 s after the climb) 3.11 m of drift
+    against Position mode's 0.0085 m. Bounds 1.5x."""
     drift = {}
     for mode in (Mode.ALTCTL, Mode.POSCTL):
         s = PlantSim()
         s.fly(0.02, throttle=0.5)
         assert s.f.set_mode(mode, s.t).ok and s.f.arm(s.t).ok
         climbed = -s.fly(1.0, throttle=1.0)[-1, 2]
-        s.fly(2.5, throttle=0.5)
+        s.fly(4.0, throttle=0.5)
         held = s.fly(2.0, throttle=0.5)
         drift[mode] = held[-1] - held[0]
         assert s.c.mode is mode and s.c.base_mode() & M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if mode is Mode.ALTCTL:
-            assert climbed > 1.2, f"climbed {climbed:.2f} m in 1 s at full throttle (measured 1.78)"
+            assert climbed > 1.14, f"climbed {climbed:.2f} m in 1 s at full throttle (measured 1.71)"
             err = np.abs(held[-250:, 2] - s.f.manual.ref_ned_m[2]).max()
-            assert err < 0.035, f"altitude held at mid throttle: {err:.3f} m off (measured 0.021)"
-    assert drift[Mode.ALTCTL][0] > 1.9, f"Altitude mode drifts with the wind (measured 2.8 m): {drift}"
-    assert np.abs(drift[Mode.POSCTL][:2]).max() < 0.06, f"Position mode holds (measured 0.037 m): {drift}"
+            assert err < 0.02, f"altitude held at mid throttle: {err:.3f} m off (measured 0.0132)"
+    assert drift[Mode.ALTCTL][0] > 2.07, f"Altitude mode drifts with the wind (measured 3.11 m): {drift}"
+    assert np.abs(drift[Mode.POSCTL][:2]).max() < 0.013, f"Position mode holds (measured 0.0085 m): {drift}"
     s = PlantSim(wind_n=(0.0, 0.0, 0.0))
     s.fly(0.02, throttle=0.5)
     assert s.f.set_mode(Mode.ALTCTL, s.t).ok and s.f.arm(s.t).ok

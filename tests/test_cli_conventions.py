@@ -133,8 +133,9 @@ def test_tune_quiet_prints_the_results_not_the_search(tmp_path, monkeypatch, cap
     """A stand-in cost (the closed loop is tests/test_closed_loop.py's): 7 evaluations, no flight."""
     from quadsil_lab import tune
 
-    monkeypatch.setattr(tune, "cost_of", lambda kind, values, ref, seeds=(): sum(v * v for v in values.values()))
-    monkeypatch.setattr(tune, "held_out", lambda kind, values, ref, seeds: 1.0)
+    monkeypatch.setattr(tune, "cost_of",
+                        lambda kind, values, ref, seeds=(), scenarios=(): sum(v * v for v in values.values()))
+    monkeypatch.setattr(tune, "held_out", lambda kind, values, ref, seeds, scenarios: 1.0)
     argv = ["--controllers", "pid", "--optimizer", "cma", "--evals", "7", "--rounds", "1", "--popsize", "3"]
     default, quiet = _default_and_quiet(tune.main, argv, capsys)
     assert "(best)" in default.out and "training trajectory" in default.out
@@ -150,8 +151,9 @@ def test_progress_bars_have_an_eta_on_a_terminal(tmp_path, monkeypatch, capsys):
 
     for module in (paper, tune):
         monkeypatch.setattr(module, "show_progress", lambda args: not args.quiet)
-    monkeypatch.setattr(tune, "cost_of", lambda kind, values, ref, seeds=(): sum(v * v for v in values.values()))
-    monkeypatch.setattr(tune, "held_out", lambda kind, values, ref, seeds: 1.0)
+    monkeypatch.setattr(tune, "cost_of",
+                        lambda kind, values, ref, seeds=(), scenarios=(): sum(v * v for v in values.values()))
+    monkeypatch.setattr(tune, "held_out", lambda kind, values, ref, seeds, scenarios: 1.0)
     assert tune.main(["--controllers", "pid", "--optimizer", "cma", "--evals", "7", "--rounds", "1",
                       "--popsize", "3"]) == 0
     got = capsys.readouterr()

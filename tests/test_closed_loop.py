@@ -7,21 +7,21 @@ import numpy as np
 import pytest
 
 from quadsil_common.metrics import tracking_metrics
-from quadsil_lab.closed_loop import reference_table, run_case, wire_motor_cmd
+from quadsil_lab.closed_loop import reference_rows, reference_table, run_case, wire_motor_cmd
 from simulator.faults import GustEvent
 from simulator.scenario import load_scenario
 
 SHORT_S = 50.0  # the first leg and the first corner of case 2 (x forward 20 m, then up)
 
 
-# Measured (seed 3, 50 s, the rotor observer starting at hover as the autopilot's airborne takeover does):
-# RMS / max position error / RMS attitude error = adaptive 0.0174 m / 0.127 m / 2.59°, nonadaptive 0.0448 m /
-# 0.141 m / 1.52°, pid 0.0209 m / 0.142 m / 2.11°, se3 (CMA-tuned) 0.0252 m / 0.131 m / 2.38°. The max is in the
-# first 2 s: P_d starts at 0.5 m/s from a vehicle at rest. Bounds are 1.5x those.
+# Measured (seed 3, 50 s, the rotor observer starting at hover as the autopilot's airborne takeover does, the
+# default presets of tuned_default.json): RMS / max position error / RMS attitude error = adaptive 0.0163 m /
+# 0.127 m / 2.33°, nonadaptive 0.0161 m / 0.129 m / 3.28°, pid 0.0185 m / 0.140 m / 1.91°, se3 0.0169 m /
+# 0.130 m / 2.97°. The max is in the first 2 s: P_d starts at 0.5 m/s from a vehicle at rest. Bounds are 1.5x.
 @pytest.mark.parametrize(
     ("kind", "rms_max_m", "max_max_m", "att_max_deg"),
-    [("adaptive", 0.026, 0.19, 3.9), ("nonadaptive", 0.067, 0.21, 2.3), ("pid", 0.031, 0.21, 3.2),
-     ("se3", 0.038, 0.20, 3.6)],
+    [("adaptive", 0.025, 0.19, 3.5), ("nonadaptive", 0.024, 0.19, 4.9), ("pid", 0.028, 0.21, 2.9),
+     ("se3", 0.025, 0.20, 4.5)],
 )
 def test_default_presets_track_case2_within_bounds(kind, rms_max_m, max_max_m, att_max_deg):
     r = run_case("case2", kind, "default", "paper", duration_s=SHORT_S, seed=3)
@@ -110,9 +110,12 @@ def test_paper_adaptive_gains_diverge_as_documented():
 
 
 def test_adaptive_absorbs_payload_and_wind_better_than_nonadaptive():
-    ad = run_case("case2", "adaptive", "default", "payload_wind", duration_s=30.0, seed=0)
-    na = run_case("case2", "nonadaptive", "default", "payload_wind", duration_s=30.0, seed=0)
-    assert ad.metrics.rms_pos_err_m < 0.5 * na.metrics.rms_pos_err_m
+    """docs/paper.md's payload table: over case 2 (160 s, seed 0) the adaptive controller flies 0.0351 m RMS,
+    0.386x the non-adaptive one's 0.0911 m, which keeps a steady offset; bound 1.5x that ratio. (Over the first
+    30 s it is 0.83x: η̂ starts at 0 and takes tens of seconds to reach the payload's 2.9 m/s².)"""
+    ad = run_case("case2", "adaptive", "default", "payload_wind", seed=0)
+    na = run_case("case2", "nonadaptive", "default", "payload_wind", seed=0)
+    assert ad.metrics.rms_pos_err_m < 0.58 * na.metrics.rms_pos_err_m
 
 
 def test_reference_is_eq56():
@@ -148,8 +151,9 @@ def test_the_adaptive_estimates_are_logged_not_zeros():
     """Figs. 8 and 13 plot η̂ and ζ̂ from the offline log: they must be the controller's estimates (they move
     under the paper's disturbances), not the zeros a wrong key gave (issue 13)."""
     r = run_case("case2", "adaptive", "default", "paper", duration_s=2.0)
-    # measured (seed 0): max |η̂| 0.114 m/s², max |ζ̂| 32.0 rad/s² over the first 2 s; bounds 1/1.5 of those
-    assert np.abs(r.log["eta_hat"]).max() > 0.114 / 1.5 and np.abs(r.log["zeta_hat"]).max() > 32.0 / 1.5
+    # measured (seed 0, the default preset): max |η̂| 0.198 m/s², max |ζ̂| 10.6 rad/s² over the first 2 s;
+    # bounds 1/1.5 of those
+    assert np.abs(r.log["eta_hat"]).max() > 0.198 / 1.5 and np.abs(r.log["zeta_hat"]).max() > 10.6 / 1.5
 
 
 def test_true_lumped_terms_in_a_hover_are_what_the_autopilot_does_not_know():
@@ -165,17 +169,17 @@ def test_true_lumped_terms_in_a_hover_are_what_the_autopilot_does_not_know():
     m_nom, g = 0.85, 9.81  # Table 2, the autopilot's nominal model
     oracle = np.array([1.0 / m_nom, 0.5 / m_nom, (sc.vehicle.m_kg / m_nom - 1.0) * g])
     eta = r.log["eta_true"][late]
-    # measured (seed 3): mean (1.1757, 0.5949, 2.9673), within 1.1 % of the oracle (the attitude's jitter
-    # shortens the thrust's vertical part a little); bound 1.5x that
+    # measured (seed 3, the default preset): mean (1.1780, 0.5939, 2.9673), within 0.96 % of the oracle (the
+    # attitude's jitter shortens the thrust's vertical part a little); bound 1.5x the 1.1 % of an earlier preset
     np.testing.assert_allclose(eta.mean(axis=0), oracle, rtol=0.017)
-    # the estimate: measured mean (1.1577, 0.5798, 2.9587), within 2.5 % of the true mean; bound 1.5x
+    # the estimate: measured mean (1.1771, 0.5909, 2.8941), within 2.5 % of the true mean; bound 1.5x
     np.testing.assert_allclose(r.log["eta_hat"][late].mean(axis=0), eta.mean(axis=0), rtol=0.038)
     zeta = r.log["zeta_true"][late]
     se = zeta.std(axis=0) / np.sqrt(len(zeta))  # the samples are ~independent (held 10 ms, logged every 20 ms)
     assert (np.abs(zeta.mean(axis=0)) < 3.0 * se).all()
     inertia = np.array([sc.vehicle.ix_kg_m2, sc.vehicle.iy_kg_m2, sc.vehicle.iz_kg_m2])
     ratio = zeta.std(axis=0) / (sc.torque_sigma_nm / inertia)
-    # measured 1.12, 1.13, 0.99 (roll and pitch add the controller's reaction to the noise); bounds around them
+    # measured 1.13, 1.15, 0.99 (roll and pitch add the controller's reaction to the noise); bounds around them
     assert ((ratio > 0.9) & (ratio < 1.2)).all(), ratio
 
 
@@ -186,7 +190,7 @@ def _bowl(target_scale):
     from autopilot.control import gains as G
     from quadsil_lab import tune
 
-    def cost(kind, values, ref, seeds=()):
+    def cost(kind, values, ref, seeds=(), scenarios=()):
         d = G.defaults()
         return float(sum((np.log(values[n]) - np.log(target_scale * max(d[n], 1e-3))) ** 2 for n in tune.TUNED[kind]))
     return cost
@@ -215,7 +219,7 @@ def test_tune_writes_a_kind_only_when_it_beats_the_shipped_preset_on_the_held_ou
     bowl = _bowl(3.0)
     monkeypatch.setattr(tune, "cost_of", bowl)
     # on the test seeds se3 scores as in training, pid the opposite way (its tuned values generalise worse)
-    monkeypatch.setattr(tune, "held_out", lambda kind, values, ref, seeds: bowl(kind, values, ref) * (
+    monkeypatch.setattr(tune, "held_out", lambda kind, values, ref, seeds, scenarios: bowl(kind, values, ref) * (
         1.0 if kind == "se3" else -1.0))
     out = tmp_path / "tuned.json"
     shipped = json.loads(tune.G.TUNED_FILE.read_text())
@@ -226,6 +230,23 @@ def test_tune_writes_a_kind_only_when_it_beats_the_shipped_preset_on_the_held_ou
     assert got["se3"]["optimizer"] == "cma" and got["se3"]["evaluations"] == 31
     assert got["se3"]["test_cost"] < got["se3"]["start_test_cost"]
     assert got["adaptive"] == shipped["adaptive"]  # kinds not tuned are kept
+
+
+def test_tune_cost_is_the_mean_over_every_scenario_and_seed(monkeypatch):
+    from quadsil_lab import tune
+
+    flown = []
+
+    def flight(kind, values, ref, seed, scenario="paper"):
+        flown.append((scenario, seed))
+        return {"paper": 1.0, "payload_wind": 3.0}[scenario] + seed / 100
+
+    monkeypatch.setattr(tune, "flight_cost", flight)
+    c = tune.cost_of("pid", {}, np.zeros((10, 3)), seeds=(1, 2), scenarios=("paper", "payload_wind"))
+    assert sorted(flown) == [("paper", 1), ("paper", 2), ("payload_wind", 1), ("payload_wind", 2)]
+    assert c == pytest.approx((1.01 + 1.02 + 3.01 + 3.02) / 4)
+    with pytest.raises(SystemExit):  # an unknown scenario is refused before any flight
+        tune.main(["--scenarios", "paper", "no_such_scenario"])
 
 
 def test_tune_refuses_overlapping_train_and_test_seeds():
@@ -281,7 +302,79 @@ def test_paper_attitude_loop_decays_at_the_predicted_slow_pole():
 
 def test_run_case_refuses_a_reference_or_log_rate_it_cannot_fly():
     """The compiled loop indexes the reference table without bounds checks: a wrong shape must be refused first."""
-    with pytest.raises(ValueError, match=r"shape \(250, 3\)"):
+    with pytest.raises(ValueError, match=r"shape \(250, 3\) or"):
         run_case("case2", "pid", "default", "paper", duration_s=1.0, reference=np.zeros((249, 3)))
     with pytest.raises(ValueError, match="log_every"):
         run_case("case2", "pid", "default", "paper", duration_s=1.0, log_every=0)
+
+
+def test_run_case_takes_a_reference_with_yaw_and_refuses_other_widths():
+    n = 250
+    ref = np.zeros((n, 4))
+    ref[:, 3] = 0.3  # hold position, yaw 0.3 rad
+    r = run_case("hover", "pid", "default", "paper", duration_s=1.0, reference=ref, log_every=1)
+    np.testing.assert_allclose(r.log["euler_d"][:, 2], 0.3)  # ψ_d reached the controller as given
+    with pytest.raises(ValueError, match=r"\(250, 3\) or \(250, 4\)"):
+        run_case("case2", "pid", "default", "paper", duration_s=1.0, reference=np.zeros((n, 5)))
+
+
+def test_case1_yaw_is_case1_with_one_constant_rate_turn():
+    """ψ_d turns at π/80 rad/s, wrapped to (−π, π], crossing ±π at t = 80 s; the path is case 1's."""
+    t = np.array([0.0, 40.0, 79.9, 80.1, 120.0, 159.9])
+    p, psi = reference_rows("case1_yaw", t)
+    np.testing.assert_array_equal(p, reference_table("case1", t))
+    want = np.array([0.0, np.pi / 2, np.pi - 0.1 * np.pi / 80, -np.pi + 0.1 * np.pi / 80, -np.pi / 2,
+                     -0.1 * np.pi / 80])
+    np.testing.assert_allclose(psi, want, atol=1e-12)
+
+
+def test_compiled_loop_flies_a_turning_yaw_as_the_stepwise_loop():
+    """A second implementation again, now with ψ_d ≠ 0 and through its ±π wrap (t = 80 s): the kernel's ψ_d path."""
+    kw = dict(duration_s=6.0, seed=5, log_every=3)
+    t = np.arange(1500) * 0.004
+    p, psi = reference_rows("case1_yaw", t)
+    ref = np.c_[p, np.angle(np.exp(1j * (psi + np.pi - 0.05)))]  # starts 0.05 rad before the wrap
+    for kind in ("adaptive", "se3"):
+        a = run_case("case1", kind, "default", "paper", compiled=True, reference=ref, **kw)
+        b = run_case("case1", kind, "default", "paper", compiled=False, reference=ref, **kw)
+        for key in a.log:
+            np.testing.assert_array_equal(a.log[key], b.log[key], err_msg=f"{kind} {key}")
+        assert a.metrics == b.metrics
+
+
+# Measured (seed 0, 160 s, the default presets as shipped in tuned_default.json): case1_yaw, adaptive: RMS attitude
+# error 3.25°; heading error ψ_d − ψ after t = 5 s: mean 0.086°, max 5.63° (at the corners). Bounds 1.5x.
+def test_the_adaptive_controller_follows_a_turning_yaw():
+    r = run_case("case1_yaw", "adaptive", "default", "paper", seed=0)
+    assert not r.diverged
+    assert r.metrics.rms_att_err_deg < 4.9
+    e = np.degrees(np.angle(np.exp(1j * (r.log["euler_d"][:, 2] - r.log["euler"][:, 2]))))[r.log["t_s"] > 5.0]
+    assert abs(e.mean()) < 0.13  # the yaw loop's integral action leaves no lag behind a constant-rate turn
+    assert np.abs(e).max() < 8.4
+    # it did turn: ψ went through every quadrant
+    assert set(np.floor(r.log["euler"][:, 2] / (np.pi / 2)).astype(int)) == {-2, -1, 0, 1}
+
+
+def test_ideal_actuators_apply_the_commanded_thrust_and_torques():
+    """Oracle: with ideal actuators (the paper's Section 4) the plant's thrust and torques (Eqs. 13–14 from the
+    logged rotor speeds) are the controller's commands up to the float32 wire: relative error ≤ 2 · 2 · 2⁻²⁴
+    (ω ∝ V near the operating point, T ∝ ω²; measured 4.2e-8). With the motors' lag (Eq. 12) the same flight
+    misses by up to 18 % (measured), so the check can fail."""
+    from simulator.model import VehicleParams
+
+    v = VehicleParams()
+    errs = {}
+    for ideal in (True, False):
+        r = run_case("case2", "pid", "default", "paper", duration_s=10.0, seed=0, log_every=1,
+                     overrides={"MOT_LAG_COMP": 0}, ideal_actuators=ideal)  # the voltage is the steady map's
+        w2 = r.log["rotor_rad_s"] ** 2
+        thrust = v.b_n_s2 * w2.sum(axis=1)
+        tau = np.c_[v.b_n_s2 * v.l_m * (w2[:, 3] - w2[:, 1]), v.b_n_s2 * v.l_m * (w2[:, 2] - w2[:, 0]),
+                    v.d_nm_s2 * (w2[:, 1] + w2[:, 3] - w2[:, 0] - w2[:, 2])]
+        errs[ideal] = np.max(np.abs(thrust - r.log["thrust_n"]) / r.log["thrust_n"])
+        if ideal:
+            assert errs[ideal] <= 4 * 2.0**-24
+            np.testing.assert_allclose(tau, r.log["torque_nm"], rtol=0, atol=4 * 2.0**-24 * thrust.max() * v.l_m)
+    assert errs[False] > 0.1
+    with pytest.raises(ValueError, match="step by step"):
+        run_case("case2", "pid", "default", "paper", duration_s=1.0, compiled=True, ideal_actuators=True)

@@ -381,8 +381,10 @@ def _final(p: Pilot, row: Row, home=(0.0, 0.0)) -> None:
         at = p.pos
         end = p.t_s + (3.0 if row.id.startswith("geofence") else 1.5)
         assert p.until(lambda: p.t_s >= end or p.mode != HOLD or not p.armed, 20.0)
-        # a geofence stop overshoots and swings back (measured: < 4.3 m on, settling within ~2 m after 3 s)
-        assert p.mode == HOLD and p.armed and math.dist(at, p.pos) < 2.5, (where, at, p.pos)
+        # a geofence stop overshoots and swings back: 3 s after Hold began the vehicle was 3.31 and 3.43 m from
+        # where it began (two runs, the default presets; about 2 m with the presets before the robust tuning, whose
+        # position loop was stiffer); bound 1.5x
+        assert p.mode == HOLD and p.armed and math.dist(at, p.pos) < 5.1, (where, at, p.pos)
     elif row.final == "terminated":
         assert p.until(lambda: p.terminated and not p.armed and p.pos[2] > -0.3, 20.0), where
     elif row.final == "fell":
