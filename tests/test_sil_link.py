@@ -80,11 +80,11 @@ def test_sil_hover_at_speed_one_keeps_wall_time(vehicle_factory, tmp_path):
     assert st["period_err_s"]["p50"] < wall_bound(2.0e-3), (st["period_err_s"], load_described())
     assert st["real_time_factor"] == pytest.approx(1.0, abs=wall_bound(0.05)), (st, load_described())
     p = rec["x"][:, 0:3]
-    # measured offline (the same flight, asserted below): max |x,y| 0.0116 m (the paper's σ 0.1 N disturbances),
-    # max |z| 0.0024 m (no start-up climb: the rotor observer starts at hover), |p| at the end 0.0084 m; 1.5x
-    assert np.abs(p[:, 0:2]).max() < 0.018
-    assert np.abs(p[:, 2]).max() < 0.0036
-    assert np.abs(p[-1]).max() < 0.013
+    # measured offline (the same flight, asserted below): max |x,y| 0.0094 m (the paper's σ 0.1 N disturbances),
+    # max |z| 0.0014 m (no start-up climb: the rotor observer starts at hover), |p| at the end 0.0074 m; 1.5x
+    assert np.abs(p[:, 0:2]).max() < 0.014
+    assert np.abs(p[:, 2]).max() < 0.0021
+    assert np.abs(p[-1]).max() < 0.011
     assert_same_flight(rec, run_case("hover", "adaptive", "default", "paper", duration_s=3.0, seed=0,
                                      log_every=1))
 
