@@ -146,7 +146,7 @@ def test_body_rates_integrate_into_the_attitude_reference():
 
 def test_the_backstepping_loop_tracks_an_external_attitude_on_the_plant():
     """The adaptive controller with an external Θ_d and T (its position law off) on the simulator's plant (paper
-    scenario, seeded disturbances): a 10° roll step is tracked. Measured: |φ − φ_d| ≤ 1.43° over 1–3 s after the
+    scenario, seeded disturbances): a 10° roll step is tracked. Measured: |φ − φ_d| ≤ 1.38° over 1–3 s after the
     step; the bound is 1.5× that. The thrust asked for is the one given, the position law's estimate holds."""
     from autopilot.control import make_controller
     from autopilot.control.types import Reference
@@ -165,7 +165,7 @@ def test_the_backstepping_loop_tracks_an_external_attitude_on_the_plant():
         cmd = ctrl.step(meas, ref)
         plant.advance(wire_motor_cmd(cmd.motor_cmd), DT)
         errs.append(measurement_of(plant.x).euler_rad[0] - roll)
-    assert np.abs(errs[250:]).max() < 1.5 * math.radians(1.43)
+    assert np.abs(errs[250:]).max() < 1.5 * math.radians(1.38)
     assert cmd.thrust_n == pytest.approx(t_hover) and np.allclose(cmd.euler_d_rad, [roll, 0.0, 0.0])
     assert np.allclose(ctrl.internals()["eta_hat_m_s2"], 0.0), "the position law's estimate holds"
 
