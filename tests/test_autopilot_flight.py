@@ -472,7 +472,7 @@ def test_altitude_mode_holds_altitude_not_position_and_the_sticks_tilt():
     p = s.fly(1.5, throttle=0.5, x=1.0)
     att = s.f.ref.attitude
     assert att[1] == pytest.approx(-math.radians(s.store["MPC_MAN_TILT_MAX"])) and att[0] == 0.0, "pitch forward"
-    assert p[-1, 0] - p[0, 0] > 2.9, "forward is north at heading 0 (measured 4.3 m in 1.5 s)"
+    assert p[-1, 0] - p[0, 0] > 2.9, "forward is north at heading 0 (measured 4.15 m in 1.5 s)"
 
 
 def test_altitude_mode_takes_over_from_position_mode_without_a_thrust_jump():
@@ -490,7 +490,7 @@ def test_altitude_mode_takes_over_from_position_mode_without_a_thrust_jump():
     s.fly(DT, throttle=0.5)
     assert s.f.ref.attitude[3] == pytest.approx(before, rel=1e-6), "the thrust in N it flew last step"
     z = s.fly(3.0, throttle=0.5)[:, 2]
-    assert abs(z[-1] - z_ref) < 0.04, f"holds the altitude it took over: {z[-1]:.3f} vs {z_ref:.3f} (measured 0.025)"
+    assert abs(z[-1] - z_ref) < 0.011, f"holds the altitude it took over: {z[-1]:.4f} vs {z_ref:.4f} (measured 0.0074)"
 
 
 # --- position (GPS) loss (issue 11) ---------------------------------------------------------------------------
@@ -567,7 +567,7 @@ def test_position_loss_in_position_mode_falls_back_to_altitude_and_back():
     assert [t for _, t in s.c.drain_outbox()] == ["Failsafe: position lost", "Position lost: altitude mode"]
     z = s.fly(2.0, throttle=0.5)[:, 2]
     err = abs(z[-1] - s.f.manual.ref_ned_m[2])
-    assert err < 0.075, f"Altitude mode holds the altitude it took over: {err:.3f} m off (measured 0.049)"
+    assert err < 0.031, f"Altitude mode holds the altitude it took over: {err:.3f} m off (measured 0.021)"
     s.f.position_update(s.t, True)
     s.fly(0.02, throttle=0.5)
     assert s.c.mode is Mode.POSCTL and not s.c.failsafes
@@ -600,8 +600,9 @@ def test_position_loss_leaves_altitude_mode_and_offboard_attitude_flying_and_gat
 def test_a_failsafe_takeover_from_offboard_holds_where_the_vehicle_is_not_at_the_target():
     """Offboard to a target 20 m north, then the stream stops (COM_OBL_RC_ACT 5: Hold): Hold starts where the
     vehicle is when it takes over (PX4's Loiter at the current position), not at the offboard reference, which is
-    the target itself. Measured (seed 0): the hold point 0.34 m from where the vehicle was at the takeover, the
-    vehicle, braking from 7.1 m/s and swinging back, within 4.1 m of it over the next 4 s."""
+    the target itself. Measured (seed 0): the hold point 0.31 m from where the vehicle was at the takeover, the
+    vehicle, braking from 6.3 m/s and swinging back, within 4.4 m of it over the next 4 s (4.1 m with the presets
+    before the re-tuning; the bound stays at 6.2 m, 1.4x)."""
     from autopilot.setpoints.offboard import OffboardTarget
 
     s = PlantSim(wind_n=(0.0, 0.0, 0.0), COM_OBL_RC_ACT=5)
@@ -616,5 +617,5 @@ def test_a_failsafe_takeover_from_offboard_holds_where_the_vehicle_is_not_at_the
     at = s.plant.x[0]
     p = s.fly(4.0)
     hold = s.f.ref.p_ned_m.copy()
-    assert abs(hold[0] - at) < 0.5 and abs(hold[1]) < 0.1, f"holds where it was ({at:.2f} m north), not at 20 m: {hold}"
+    assert abs(hold[0] - at) < 0.46 and abs(hold[1]) < 0.1, f"holds where it was ({at:.2f} m N), not at 20 m: {hold}"
     assert np.abs(p[:, 0] - at).max() < 6.2, "stays near the hold point"
