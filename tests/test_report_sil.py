@@ -103,20 +103,21 @@ def test_hover_true_eta_is_the_unmodelled_payload_and_wind(hover):
     print(f"\n{FLIGHT_S:g} s of hover simulated in {wall:.1f} s wall; mean η_true over the last 4 s {got.round(4)}, "
           f"η̂ at the end {eta_hat[-1].round(4)}; ζ_true mean {zeta[late].mean(axis=0).round(3)}, "
           f"std / (σ_τ/I) {ratio.round(3)}")
-    # measured (seed 0, lockstep: reproducible for given gains): (1.181, 0.610, 2.966) with the shipped `default`
-    # preset, (1.205, 0.604, 2.962) with an earlier one: at most 0.029 m/s² off the oracle; bound 1.5x that
+    # measured (seed 0, lockstep: reproducible for given gains): (1.194, 0.608, 2.966) with the shipped `default`
+    # preset, (1.181, 0.610, 2.966) and (1.205, 0.604, 2.962) with two earlier ones: at most 0.029 m/s² off the
+    # oracle; bound 1.5x that
     np.testing.assert_allclose(got, want, atol=0.045)
     # η̂ starts at 0 and adapts towards it (Eq. 24): closer after 4 s than after 1 s, closer at the end than after
-    # 4 s, on every axis, and not past it. Measured at 8 s: 68 %, 70 %, 90 % of the way (24-36 % with the earlier
-    # preset: how far it gets is the gains', so no bound on it)
+    # 4 s, on every axis, and not past it. Measured at 8 s: 84 %, 87 %, 67 % of the way (68 %, 70 %, 90 % and
+    # 24-36 % with two earlier presets: how far it gets is the gains', so no bound on it)
     err = [np.abs(eta_hat[t >= s][0] - want) for s in (1.0, 4.0)] + [np.abs(eta_hat[-1] - want)]
     assert ((err[1] < err[0]) & (err[2] < err[1])).all(), err
     frac = eta_hat[-1] / want
     assert (frac < 1.0).all(), frac
     # ζ (Eq. 17) has zero mean in a hover (no steady torque) and its spread is the torque disturbance through the
-    # true inertia, σ_τ/I (samples ~independent: held 10 ms, recorded every 20 ms). Measured std ratios 1.200,
-    # 1.139, 0.981 (1.112, 1.068, 0.988 with the earlier preset; the offline loop's 1.12, 1.13, 0.99: roll and
-    # pitch add the controller's reaction): at most 0.2 from 1; bounds 1.5x that
+    # true inertia, σ_τ/I (samples ~independent: held 10 ms, recorded every 20 ms). Measured std ratios 1.219,
+    # 1.131, 0.987 (1.200, 1.139, 0.981 and 1.112, 1.068, 0.988 with two earlier presets; the offline loop's 1.12,
+    # 1.13, 0.99: roll and pitch add the controller's reaction): at most 0.22 from 1; bounds 0.3 (1.4x that)
     se = zeta[late].std(axis=0) / np.sqrt(late.sum())
     assert (np.abs(zeta[late].mean(axis=0)) < 3.0 * se).all()
     assert ((ratio > 0.7) & (ratio < 1.3)).all(), ratio
