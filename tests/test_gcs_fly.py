@@ -21,9 +21,10 @@ M = mavlink
 DATA = Path(__file__).parent / "data"
 
 # Adaptive controller, 4 m horizontal square at 1 m/s (case 1 shape), ground scenario with the paper's drag
-# and disturbances. Measured: rms 0.18 m, max 0.55 m (at the corners: the reference turns 90 deg at 1 m/s).
-RMS_BOUND_M = 0.30
-MAX_BOUND_M = 0.80
+# and disturbances. Measured (three flights: the legs start wherever the GCS's commands land in simulated time):
+# rms 0.167-0.178 m, max 0.478-0.512 m (at the corners: the reference turns 90 deg at 1 m/s). 1.5x the largest.
+RMS_BOUND_M = 0.27
+MAX_BOUND_M = 0.77
 STARTUP_TIMEOUT_S = 90.0
 
 @pytest.fixture(scope="module")
