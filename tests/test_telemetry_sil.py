@@ -686,10 +686,10 @@ def test_flight_without_any_router(vehicle_factory, tmp_path):
     lines: list[str] = []
     result = fly_square(v, tmp_path / "c.tlog", lines, size_m=1.0)
     assert sorted(result.record.reached) == list(range(len(result.items)))
-    # Measured 0.467-0.497 m over five flights (idle and with two CPU hogs): the legs start wherever the GCS's
-    # commands land in simulated time, so each flight meets another stretch of the seeded disturbances; the
-    # samples themselves are complete and exactly paired (no drops). 1.5x the largest.
-    assert result.metrics.rms_pos_err_m < 0.75
+    # Measured 0.373-0.397 m over three flights (0.467-0.497 with the presets before the re-tuning): the legs
+    # start wherever the GCS's commands land in simulated time, so each flight meets another stretch of the seeded
+    # disturbances; the samples themselves are complete and exactly paired (no drops). 1.5x the largest.
+    assert result.metrics.rms_pos_err_m < 0.60
     assert not sim_problems(v)
     t0 = time.monotonic()
     stop_process(v.ap)  # the autopilot's last line counts its errors
