@@ -287,8 +287,8 @@ def _param(gcs, sysid, name: str, value: float, ptype=M.MAV_PARAM_TYPE_INT32):
 def test_inject_motor_off_denied_when_disabled_then_the_vehicle_falls_and_terminates(vehicle_factory):
     """SYS_FAILURE_EN = 0: DENIED and said why. Enabled: motor 1 off in an 8 m hover is ACCEPTED, applied by the
     simulator, and the vehicle cannot hold on three rotors: the failure detector finds the stopped motor, the vehicle
-    tilts (22-31° at most in four measured flights: below PX4's 60° default, so the limits are 15° here) and the
-    detector terminates the flight (CBRK_FLIGHTTERM = 0)."""
+    tilts (24-32° at most in four measured flights without the termination, 21-23° when it terminates: below PX4's
+    60° default, so the limits are 15° here) and the detector terminates the flight (CBRK_FLIGHTTERM = 0)."""
     v = vehicle_factory(scenario="ground", speed="0")
     gcs = v.gcs()
     gcs.connect()
@@ -330,7 +330,8 @@ def test_inject_motor_off_denied_when_disabled_then_the_vehicle_falls_and_termin
     assert hb is not None and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
     down = gcs.wait("LOCAL_POSITION_NED", lambda m: m.z > -0.5, 20.0)
     assert down is not None, "terminated: it falls to the ground"
-    # Measured without the termination: the ground 2.7-3.25 s of simulated time after the climb (four flights).
+    # Measured: the ground 2.15-2.9 s of simulated time after the climb (five flights; 2.7-3.3 s in four without
+    # the termination).
     assert down.time_boot_ms - up.time_boot_ms < 4500, (up.time_boot_ms, down.time_boot_ms)
     assert "fault motor 1 off" in v.sim_log.read_text()
 
