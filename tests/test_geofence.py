@@ -94,8 +94,11 @@ def test_stopping_point_is_reaction_plus_braking_distance():
     p = gf.stopping_point((1.0, 2.0, -3.0), (3.0, 4.0, -1.0))  # 5 m/s horizontally, 1 m/s up
     k = gf.REACTION_S + 5.0 / (2 * gf.BRAKE_M_S2)
     assert p == pytest.approx((1.0 + 3.0 * k, 2.0 + 4.0 * k, -3.0 - (gf.REACTION_S + 1.0 / (2 * gf.BRAKE_M_S2))))
-    # measured on the default controller in the process (autopilot/geofence.py): the model must not promise less
-    for v, stopped_m in ((3.6, 4.3), (5.4, 4.9), (7.0, 5.7)):
+    # measured on the default controller (Flight on the ground plant in process, no wind, an offboard target 30 m
+    # out, GF_MAX_HOR_DIST 8, 15, 25 m, GF_ACTION 2): from 3.8, 5.6, 7.1 m/s at the breach it stopped 3.6, 4.7,
+    # 5.3 m on (3.6, 5.4, 7.0 and 4.3, 4.9, 5.7 with the presets before the re-tuning, in the process: the
+    # numbers autopilot/geofence.py quotes): the model must not promise less
+    for v, stopped_m in ((3.8, 3.6), (5.6, 4.7), (7.1, 5.3)):
         assert gf.stopping_distance_m(v) >= 1.5 * stopped_m
 
 
