@@ -174,7 +174,8 @@ def test_offboard_examples_fly_as_on_px4(drone):
     assert d.mean_velocity(2.0) == pytest.approx([0.5, 0.0, 0.0], abs=0.05)
 
     # a change of direction: the velocity is flown as a moving position reference, so the vehicle first closes
-    # the distance it trailed by (measured: 0.75 m/s east peak, -0.27 north, settled within 2 s), then tracks.
+    # the distance it trailed by (measured, three runs: 0.93-1.10 m/s east peak, -0.44 to -0.50 north, settled
+    # within 1.6 s), then tracks.
     # When MAVSDK's new setpoints reach the vehicle depends on the wall clock, so the mean is taken once the
     # velocity has stayed within 0.1 m/s of the target for 0.5 s (a transient passing through it does not count;
     # a fixed 2.5 s wait once caught its tail: 0.0705 m/s off)
@@ -312,8 +313,8 @@ def test_geofence_stops_an_offboard_target_beyond_it_and_refuses_a_mission_acros
         far[0] = max(far[0], float(np.hypot(*d.ned()[:2])))
         texts.add(d.tel.status_text().text)
     assert "Geofence breached: holding" in texts, texts  # the fence, not an offboard-loss hold
-    # measured: farthest 6.0 m from home (the 30 m step accelerates hard, and the predicted stopping point
-    # crosses the 15 m circle early); the claim is the fence's: the vehicle stops inside it
+    # measured: farthest 6.1-7.1 m from home (three runs; the 30 m step accelerates hard, and the predicted
+    # stopping point crosses the 15 m circle early); the claim is the fence's: the vehicle stops inside it
     assert far[0] < 15.0, far[0]
 
     d.action.return_to_launch()
@@ -348,5 +349,5 @@ def test_injected_motor_failure_is_denied_when_disabled_then_accepted_and_felt(d
     d.wait(lambda: d.ned()[2] < -4.8, 20.0, "took off to 5 m")
     d.hold_for(1.0)
     fail.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 1)
-    # measured: on the ground 2.7-3.25 s (simulated) after a motor stopped at 8 m; 5 m takes less
+    # measured: on the ground 2.7-3.3 s (simulated) after a motor stopped at 8 m; 5 m takes less
     d.wait(lambda: d.ned()[2] > -0.3, 5.0, "came down on three rotors")
