@@ -27,9 +27,9 @@ from quadsil_common.geo import Origin, geodetic_to_ned
 from quadsil_common.mav import mavlink as M
 
 # Stopping model of the prediction (docs/failsafes.md#geofence), measured on the default controller flying an
-# offboard target 30 m out into circles of 8, 15 and 25 m: from 3.6, 5.4 and 7.0 m/s it stopped 4.3, 4.9 and
-# 5.7 m on; the model says 6.5, 11.4 and 16.6 m (>= 1.5x). The reaction time covers the reference change
-# reaching the position loop, the deceleration is what it brakes with.
+# offboard target 30 m out into circles of 8, 15 and 25 m (the flight code on the plant, no wind): from 3.8, 5.6
+# and 7.1 m/s it stopped 3.6, 4.7 and 5.3 m on; the model says 6.9, 12.0 and 16.9 m (>= 1.5x). The reaction time
+# covers the reference change reaching the position loop, the deceleration is what it brakes with.
 REACTION_S = 1.2
 BRAKE_M_S2 = 3.0
 LEG_STEP_M = 1.0  # mission legs are checked every metre ...
