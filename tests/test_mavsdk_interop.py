@@ -194,9 +194,12 @@ def test_offboard_examples_fly_as_on_px4(drone):
     d.hold_for(1.0)
     e = d.tel.attitude_euler()
     assert abs(e.roll_deg) < 2.0 and abs(e.pitch_deg) < 2.0 and abs(e.yaw_deg - 90.0) < 3.0
-    # attitude rate: 30 deg/s of yaw rate, measured over 1.5 s once turning
+    # attitude rate: 30 deg/s of yaw rate, measured over 1.5 s once turning (the heading 5° on, then 0.3 s more:
+    # a fixed 0.5 s wait from the call once measured 19.9 deg/s, the setpoint reaching the vehicle late)
     off.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, HOVER_THRUST_01))
-    d.hold_for(0.5)
+    yaw_start = d.yaw_deg()
+    d.wait(lambda: abs((d.yaw_deg() - yaw_start + 180.0) % 360.0 - 180.0) > 5.0, 5.0, "turning")
+    d.hold_for(0.3)
     yaw0 = d.yaw_deg()
     dt = d.hold_for(1.5)
     rate = ((d.yaw_deg() - yaw0 + 180.0) % 360.0 - 180.0) / dt
