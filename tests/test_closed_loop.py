@@ -378,3 +378,21 @@ def test_ideal_actuators_apply_the_commanded_thrust_and_torques():
     assert errs[False] > 0.1
     with pytest.raises(ValueError, match="step by step"):
         run_case("case2", "pid", "default", "paper", duration_s=1.0, compiled=True, ideal_actuators=True)
+
+
+def test_the_adaptive_estimate_does_not_wind_up_when_braking_from_speed():
+    """Position mode's brake, offline: P_d runs at 5 m/s for 2 s, then stops at 10 m. ADP_ETA_MAX (6 m/s², 1.5x the
+    Monte Carlo's heaviest plant's 0.4 g) keeps η̂ from winding up on the large error. Measured (seed 0, default
+    preset): overshoot 1.53 m, 0.010 m off at t = 7 s; bounds 1.5x. With the bound at 20 m/s² η̂ reached 16.8 m/s²
+    and the vehicle swung: 4.0 m overshoot, still −0.94 m off at 7 s and −1.58 m at 9 s."""
+    n = 14 * 250
+    t = np.arange(n) * 0.004
+    ref = np.c_[np.clip(5.0 * (t - 1.0), 0.0, 10.0), np.zeros(n), np.zeros(n)]
+    kw = dict(duration_s=14.0, seed=0, reference=ref)
+    r = run_case("hover", "adaptive", "default", "paper", **kw)
+    x, ts = r.log["p"][:, 0] - 10.0, r.log["t_s"]
+    assert x.max() < 2.3
+    assert abs(x[np.searchsorted(ts, 7.0)]) < 0.015
+    assert np.abs(r.log["eta_hat"]).max() <= 6.0
+    wound = run_case("hover", "adaptive", "default", "paper", overrides={"ADP_ETA_MAX": 20.0}, **kw)
+    assert wound.log["p"][:, 0].max() - 10.0 > 3.0  # the check can fail: without the bound it does

@@ -121,7 +121,9 @@ PARAMS: tuple[Param, ...] = (
     _p("SMC_PHI", "m/s", 0, 20, 0.5, "boundary layer phi: sat(s/phi) replaces sign(s) in Eq. (21); 0 = sign",
        "SMC_PHI"),
     _p("ADP_T_ETA", "1/s", 0, 100, 1.5, "adaptation gain T_eta of Eq. (24), all axes", "T_ETA", XYZ),
-    _p("ADP_ETA_MAX", "m/s^2", 0, 1000, 20.0, "bound on each |eta_hat| (anti-windup of Eq. 24)", "ETA_MAX"),
+    # 6 m/s²: the Monte Carlo's heaviest plant needs 0.4 g = 3.9 m/s² (docs/paper.md), 1.5x that; 20 let η̂ wind
+    # up to 17 m/s² braking from 5 m/s in Position mode and swing the vehicle ±2.5 m/s for 10 s
+    _p("ADP_ETA_MAX", "m/s^2", 0, 1000, 6.0, "bound on each |eta_hat| (anti-windup of Eq. 24)", "ETA_MAX"),
     # attitude: adaptive command-filtered backstepping, Eqs. (33)-(52)
     _p("BS_K1_RP", "1/s", 0.01, 200, 8.0,
        "attitude-error gain K1 of Eqs. (37), (40), roll and pitch", "BS_K1", RP),
