@@ -600,9 +600,9 @@ def test_position_loss_leaves_altitude_mode_and_offboard_attitude_flying_and_gat
 def test_a_failsafe_takeover_from_offboard_holds_where_the_vehicle_is_not_at_the_target():
     """Offboard to a target 20 m north, then the stream stops (COM_OBL_RC_ACT 5: Hold): Hold starts where the
     vehicle is when it takes over (PX4's Loiter at the current position), not at the offboard reference, which is
-    the target itself. Measured (seed 0): the hold point 0.31 m from where the vehicle was at the takeover, the
-    vehicle, braking from 6.3 m/s and swinging back, within 4.4 m of it over the next 4 s (4.1 m with the presets
-    before the re-tuning; the bound stays at 6.2 m, 1.4x)."""
+    the target itself. Measured (seed 0, the default presets with ADP_ETA_MAX = 6): the hold point 0.114 m from
+    where the vehicle was at the takeover, the vehicle, braking and swinging back, within 0.545 m of it over the
+    next 4 s (4.4 m before η̂ was bounded at 6 m/s², 4.1 m with the presets before the re-tuning). Bounds 1.5x."""
     from autopilot.setpoints.offboard import OffboardTarget
 
     s = PlantSim(wind_n=(0.0, 0.0, 0.0), COM_OBL_RC_ACT=5)
@@ -617,5 +617,5 @@ def test_a_failsafe_takeover_from_offboard_holds_where_the_vehicle_is_not_at_the
     at = s.plant.x[0]
     p = s.fly(4.0)
     hold = s.f.ref.p_ned_m.copy()
-    assert abs(hold[0] - at) < 0.46 and abs(hold[1]) < 0.1, f"holds where it was ({at:.2f} m N), not at 20 m: {hold}"
-    assert np.abs(p[:, 0] - at).max() < 6.2, "stays near the hold point"
+    assert abs(hold[0] - at) < 0.17 and abs(hold[1]) < 0.1, f"holds where it was ({at:.2f} m N), not at 20 m: {hold}"
+    assert np.abs(p[:, 0] - at).max() < 0.82, "stays near the hold point"
