@@ -39,10 +39,17 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m "not slow"
 
 # line and branch coverage per package, the processes the tests start included (pyproject's [tool.coverage])
+# numba-compiled kernels are machine code that coverage.py cannot trace: their oracle tests run a second time with
+# QUADSIL_NO_JIT=1, so the kernels' Python source (the same code) is traced; the two passes' data are combined
+KERNEL_TESTS := $(addprefix tests/test_,$(addsuffix .py,plant_dynamics plant_disturbance plant_ground plant_scenario \
+	control_allocation control_attitude_ref control_td control_motor control_pid control_smc control_se3 \
+	control_backstepping control_controller estimator sim_sensors sim_frames sim_imu sim_hil sim_truth sil_fastmav \
+	lumped_truth))
 coverage: $(STAMP)
 	$(BIN)/python -m quadsil.jit_warm
 	rm -rf out/coverage && mkdir -p out/coverage
 	$(BIN)/python -m coverage run -m pytest -q $(PYTEST_ARGS)
+	QUADSIL_NO_JIT=1 $(BIN)/python -m coverage run -m pytest -q -p no:cacheprovider -m "not slow" $(KERNEL_TESTS)
 	$(BIN)/python -m coverage combine -q
 	$(BIN)/python -m benchmarks.coverage_report
 
