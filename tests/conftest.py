@@ -86,6 +86,10 @@ class GcsClient:
             source_component=GCS_COMPID,
             dialect="development",  # common + AVAILABLE_MODES/CURRENT_MODE (quadsil_common/mav.py)
         )
+        # A loaded or traced test process reads slowly while a --speed 0 vehicle streams ~8x PX4's rates: the
+        # default ~200 kB buffer then overflows within a second and a STATUSTEXT is lost (seen under `make
+        # coverage`). 4 MiB is Linux's default rmem_max; the kernel caps a larger request there.
+        self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.mav = self.conn.mav
         self.statustexts: list[str] = []
         self.taps: list = []  # callables that see every received message (also those a wait skips)
@@ -129,6 +133,16 @@ class GcsClient:
 
     def drain(self, duration_s: float = 0.05) -> None:
         self.collect([], duration_s)
+
+    def drain_until_quiet(self, gap_s: float = 0.3, max_s: float = 15.0) -> bool:
+        """Read until nothing arrives for ``gap_s``: the backlog queued in the socket is consumed however slowly
+        this process runs (a fixed-time drain leaves a loaded reader's backlog behind). False if the vehicle
+        never fell silent within ``max_s``."""
+        deadline = time.monotonic() + max_s
+        while time.monotonic() < deadline:
+            if self.recv(gap_s) is None:
+                return True
+        return False
 
     def connect(self, timeout_s: float = 40.0):
         """Wait for the vehicle's heartbeat (which also teaches pymavlink where to reply), then say hello."""

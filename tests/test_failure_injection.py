@@ -303,7 +303,8 @@ def test_inject_motor_off_denied_when_disabled_then_the_vehicle_falls_and_termin
     # The GCS link goes quiet after the ACK (it still listens: OK brings it back, with its ACK).
     signal = (M.MAV_CMD_INJECT_FAILURE, M.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL)
     assert gcs.call(*signal, M.FAILURE_TYPE_OFF, 1).result == M.MAV_RESULT_ACCEPTED
-    gcs.drain(0.3)
+    # What the vehicle sent before the fault took effect (the ACK and the rest of its outbox) is read first
+    assert gcs.drain_until_quiet(), "the vehicle fell silent"
     assert gcs.collect(["HEARTBEAT", "ATTITUDE"], 1.5) == [], "nothing from the vehicle on a quiet link"
     assert gcs.call(*signal, M.FAILURE_TYPE_OK, 0).result == M.MAV_RESULT_ACCEPTED
     assert gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, 2.0) is not None
@@ -322,7 +323,8 @@ def test_inject_motor_off_denied_when_disabled_then_the_vehicle_falls_and_termin
     assert "Failure injected: motor 1 off" in gcs.statustexts
     # The rotor stops within FD_ACT_MOT_TOUT (300 ms) of rotor-speed reports; the attitude passes 15° later.
     texts = gcs.statustexts
-    assert "Motor failure detected: motor 1" in texts, texts
+    said = [ln for ln in v.ap_stderr().splitlines() if "failure" in ln.lower()]  # the vehicle's own record
+    assert "Motor failure detected: motor 1" in texts, (texts, said)
     assert texts.index("Motor failure detected: motor 1") < texts.index("Critical failure detected: terminate flight")
     assert any(t.startswith("Attitude failure: roll") for t in gcs.statustexts), gcs.statustexts
     hb = gcs.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1
