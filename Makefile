@@ -48,10 +48,14 @@ KERNEL_TESTS := $(addprefix tests/test_,$(addsuffix .py,plant_dynamics plant_dis
 coverage: $(STAMP)
 	$(BIN)/python -m quadsil.jit_warm
 	rm -rf out/coverage && mkdir -p out/coverage
-	$(BIN)/python -m coverage run -m pytest -q $(PYTEST_ARGS)
-	QUADSIL_NO_JIT=1 $(BIN)/python -m coverage run -m pytest -q -p no:cacheprovider -m "not slow" $(KERNEL_TESTS)
+	$(BIN)/python -m coverage run -m pytest -q $(PYTEST_ARGS); echo $$? > out/coverage/suite.rc
+	QUADSIL_NO_JIT=1 $(BIN)/python -m coverage run -m pytest -q -p no:cacheprovider -m "not slow" $(KERNEL_TESTS); \
+		echo $$? > out/coverage/kernels.rc
 	$(BIN)/python -m coverage combine -q
 	$(BIN)/python -m benchmarks.coverage_report
+	@# the figures are printed whatever the tests did; a failing test still fails the target
+	@test "$$(cat out/coverage/suite.rc)" = 0 && test "$$(cat out/coverage/kernels.rc)" = 0 || \
+		{ echo "make coverage: a test failed (out/coverage/*.rc); the figures above include the failing run"; exit 1; }
 
 # the pure cores' mutation score (mutmut, pyproject's [tool.mutmut]) on a seeded sample of mutants per module
 mutation: $(STAMP)
