@@ -346,6 +346,37 @@ def priorities(jobs: list[Job], first=()) -> list[int]:
     return [(len(plants) if j.controller in first else 0) + len(plants) - rank[(j.seed, j.sample)] for j in jobs]
 
 
+# A worker whose heartbeat is in flight when the scheduler closes logs this at ERROR with a traceback (distributed's
+# shutdown race, seen under a CPU hog on Ctrl-C); the campaign is over by then, so it is no news to the user.
+_HEARTBEAT_AT_CLOSE = "Failed to communicate with scheduler during heartbeat"
+
+
+class _HeartbeatAtClose(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith(_HEARTBEAT_AT_CLOSE)
+
+
+def quiet_heartbeat_at_close() -> None:
+    """Run on each worker of the campaign's own LocalCluster just before it closes (never on a --scheduler's)."""
+    worker_log = logging.getLogger("distributed.worker")
+    if not any(isinstance(f, _HeartbeatAtClose) for f in worker_log.filters):
+        worker_log.addFilter(_HeartbeatAtClose())
+
+
+def _close(client, cluster) -> None:
+    """The client, then the LocalCluster if the campaign started one (its workers told first to keep quiet about
+    the scheduler closing under them)."""
+    with _sigint_ignored():
+        if cluster is not None:
+            try:
+                client.run(quiet_heartbeat_at_close, on_error="ignore")
+            except Exception:  # noqa: BLE001 - best effort: a worker already gone has nothing left to say
+                pass
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
 @contextmanager
 def _sigint_ignored():
     """SIGINT ignored meanwhile (in the main thread): while the cluster closes, a second Ctrl-C would leave its
@@ -396,10 +427,7 @@ def run_campaign(jobs: list[Job], out: Path, scheduler: str | None = None, worke
                     bar.update(1)
                     fut.release()
         finally:
-            with _sigint_ignored():
-                client.close()
-                if cluster is not None:
-                    cluster.close()
+            _close(client, cluster)
     wall = time.perf_counter() - t0
     if not failed:
         table.finalize(jobs)

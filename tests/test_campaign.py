@@ -200,3 +200,49 @@ def test_campaign_on_scheduler_and_worker_processes(tmp_path, one_worker_table):
         for p in reversed(procs):
             stop_process(p, timeout_s=10.0)
     assert all(p.poll() is not None for p in procs)
+
+
+def test_closing_its_own_cluster_quiets_the_workers_heartbeat_race_only():
+    """Ctrl-C under a CPU hog once printed a worker's "Failed to communicate with scheduler during heartbeat"
+    traceback: the scheduler had closed under the heartbeat. Before the campaign closes the LocalCluster it started,
+    each worker drops that one record; every other worker error still shows, and a --scheduler's workers (not the
+    campaign's) are left alone."""
+    import logging
+
+    calls = []
+
+    class Fake:
+        def __init__(self, name):
+            self.name = name
+
+        def run(self, fn, on_error):
+            calls.append((self.name, "run", fn.__name__, on_error))
+
+        def close(self):
+            calls.append((self.name, "close"))
+
+    C._close(Fake("client"), None)  # --scheduler: the client only
+    assert calls == [("client", "close")]
+    calls.clear()
+    C._close(Fake("client"), Fake("cluster"))
+    assert calls == [("client", "run", "quiet_heartbeat_at_close", "ignore"), ("client", "close"), ("cluster", "close")]
+
+    worker_log = logging.getLogger("distributed.worker")
+    seen = []
+    handler = logging.Handler(logging.ERROR)
+    handler.emit = lambda record: seen.append(record.getMessage())
+    before = list(worker_log.filters)
+    worker_log.addHandler(handler)
+    try:
+        C.quiet_heartbeat_at_close()
+        C.quiet_heartbeat_at_close()  # once per worker, however often it is run
+        assert len(worker_log.filters) == len(before) + 1
+        try:
+            raise OSError("Stream is closed")
+        except OSError:
+            worker_log.exception("Failed to communicate with scheduler during heartbeat.")
+            worker_log.exception("Unexpected exception during heartbeat. Closing worker.")
+        assert seen == ["Unexpected exception during heartbeat. Closing worker."]
+    finally:
+        worker_log.removeHandler(handler)
+        worker_log.filters[:] = before
