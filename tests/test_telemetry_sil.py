@@ -304,11 +304,23 @@ def test_motors_records_follow_the_schema(flight_a):
     assert not check_records(recs, check)[:5]
     state = flight_a.rec.topic(SYSID, "state")
     motors = flight_a.rec.topic(SYSID, "motors")
-    assert np.array_equal(state.t_s, motors.t_s)  # published together, one pair per period
+    assert_paired(state.t_s, motors.t_s)  # published together, one pair per period
     airborne = ~state["landed"].astype(bool)
     assert airborne.sum() > 300
     hover = motors["rotor_rad_s"][airborne].mean()
     assert hover == pytest.approx(HOVER_RAD_S, rel=0.15)  # rad/s, not rpm (×9.5) nor rev/s (÷6.3)
+
+
+def assert_paired(a_t_s, b_t_s) -> None:
+    """Two topics published together each period have the same simulated times, except that the recording's
+    start and its stop may each fall between the two puts of one period (seen once under a CPU hog: 993 state
+    records, 992 motors)."""
+    both = np.intersect1d(a_t_s, b_t_s)
+    assert len(both) > 0
+    for t in (a_t_s, b_t_s):
+        inner = t[(t >= both[0]) & (t <= both[-1])]
+        assert np.array_equal(inner, both), "a period with one record of the two, inside the recording"
+        assert len(t) - len(inner) <= 2, f"{len(t) - len(inner)} unpaired records at the recording's two ends"
 
 
 def test_control_records_follow_the_schema(flight_a):
@@ -347,9 +359,12 @@ def test_control_records_follow_the_schema(flight_a):
     assert len(common) > 0.95 * len(ctrl)
     assert np.abs(ctrl["p_ned_m"][ic] - state["p_ned_m"][js]).max() < 1e-5
     assert np.abs(wrap(ctrl["euler_rad"][ic] - state["euler_rad"][js])).max() < 1e-5
+    # what the simulator applied is what the autopilot says it sent, while armed (disarmed: all zero); motors by
+    # its own times (its records pair with state's but for the recording's ends, test_motors_records_...)
+    common, ic, km = np.intersect1d(np.round(ctrl.t_s, 6), np.round(motors.t_s, 6), return_indices=True)
+    assert len(common) > 0.95 * len(ctrl)
     armed = ctrl["armed"][ic].astype(bool)
-    # what the simulator applied is what the autopilot says it sent, while armed (disarmed: all zero)
-    assert np.abs(ctrl["motor_cmd"][ic][armed] - motors["motor_cmd_01"][js][armed]).max() < 1e-6
+    assert np.abs(ctrl["motor_cmd"][ic][armed] - motors["motor_cmd_01"][km][armed]).max() < 1e-6
 
 
 def test_status_and_mission_records_follow_the_schema(flight_a):
