@@ -72,7 +72,7 @@ def live():
 async def _client(url: str, pub: TelemetryPublisher, want: set[str], timeout_s: float = 15.0):
     """Connect, subscribe to every channel advertised, publish until a message of every `want` topic came;
     returns (server info, channels by id, [(topic, log_time_ns, payload)])."""
-    info, channels, got = None, {}, []
+    info, channels, got, refused = None, {}, [], []
     async with websockets.connect(url, subprotocols=[SUBPROTOCOL], open_timeout=5.0) as ws:
         assert ws.subprotocol == SUBPROTOCOL
         deadline = time.monotonic() + timeout_s
@@ -89,6 +89,14 @@ async def _client(url: str, pub: TelemetryPublisher, want: set[str], timeout_s: 
                 msg = json.loads(m)
                 if msg["op"] == "serverInfo":
                     info = msg
+                elif msg["op"] == "status" and msg.get("message", "").startswith("Unknown channel ID: "):
+                    # foxglove-sdk's race (docs/telemetry.md, "Foxglove, live"): a subscription that follows a new
+                    # channel's advertisement at once can be refused; subscribe again, and count it
+                    cid = int(msg["message"].rsplit(" ", 1)[1])
+                    assert cid in channels, msg  # refused a channel it had advertised: the race, nothing else
+                    refused.append(cid)
+                    await asyncio.sleep(0.05)
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": cid, "channelId": cid}]}))
                 elif msg["op"] == "advertise":
                     new = {c["id"]: c for c in msg["channels"]}
                     channels.update(new)
@@ -98,6 +106,7 @@ async def _client(url: str, pub: TelemetryPublisher, want: set[str], timeout_s: 
                 op, sub, log_ns = struct.unpack_from("<BIQ", m)
                 assert op == 1  # message data
                 got.append((channels[sub]["topic"], log_ns, m[13:]))
+    assert len(refused) <= 2, f"subscriptions refused again and again: {refused}"
     return info, channels, got
 
 
@@ -131,7 +140,8 @@ def test_a_foxglove_client_receives_the_channels_live(live):
             assert json.loads(payload) == {"kind": "put"}
         elif topic == "/tf":
             assert b"quadsil_1/base_link" in payload and b"ned" in payload  # protobuf strings are verbatim
-    assert n_state >= 1
+    heard = {t: sum(1 for g, _, _ in got if g == t) for t in {g for g, _, _ in got}}
+    assert n_state >= 1, (heard, bridge.counts, bridge.problems)
     scene = [p for t, _, p in got if t == "/scene"]
     assert any(b"vehicle_1" in p for p in scene)
     assert bridge.problems == {"dropped": 0, "not_json": 0, "refused": 0, "errors": 0}
