@@ -305,9 +305,10 @@ def test_motors_records_follow_the_schema(flight_a):
     state = flight_a.rec.topic(SYSID, "state")
     motors = flight_a.rec.topic(SYSID, "motors")
     assert_paired(state.t_s, motors.t_s)  # published together, one pair per period
-    airborne = ~state["landed"].astype(bool)
+    _, js, km = np.intersect1d(state.t_s, motors.t_s, return_indices=True)
+    airborne = ~state["landed"][js].astype(bool)
     assert airborne.sum() > 300
-    hover = motors["rotor_rad_s"][airborne].mean()
+    hover = motors["rotor_rad_s"][km][airborne].mean()
     assert hover == pytest.approx(HOVER_RAD_S, rel=0.15)  # rad/s, not rpm (×9.5) nor rev/s (÷6.3)
 
 
