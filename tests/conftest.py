@@ -86,9 +86,9 @@ class GcsClient:
             source_component=GCS_COMPID,
             dialect="development",  # common + AVAILABLE_MODES/CURRENT_MODE (quadsil_common/mav.py)
         )
-        # A loaded or traced test process reads slowly while a --speed 0 vehicle streams ~8x PX4's rates: the
-        # default ~200 kB buffer then overflows within a second and a STATUSTEXT is lost (seen under `make
-        # coverage`). 4 MiB is Linux's default rmem_max; the kernel caps a larger request there.
+        # A loaded or traced test process reads slowly while a --speed 0 vehicle streams ~8x PX4's rates, and
+        # the default ~200 kB buffer can overflow (the probable cause of a STATUSTEXT missed under `make
+        # coverage`, not confirmed). 4 MiB is Linux's default rmem_max; the kernel caps a larger request there.
         self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.mav = self.conn.mav
         self.statustexts: list[str] = []

@@ -16,6 +16,7 @@ import struct
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import jsonschema
@@ -140,8 +141,7 @@ def test_a_foxglove_client_receives_the_channels_live(live):
             assert json.loads(payload) == {"kind": "put"}
         elif topic == "/tf":
             assert b"quadsil_1/base_link" in payload and b"ned" in payload  # protobuf strings are verbatim
-    heard = {t: sum(1 for g, _, _ in got if g == t) for t in {g for g, _, _ in got}}
-    assert n_state >= 1, (heard, bridge.counts, bridge.problems)
+    assert n_state >= 1, (Counter(t for t, _, _ in got), bridge.counts, bridge.problems)
     scene = [p for t, _, p in got if t == "/scene"]
     assert any(b"vehicle_1" in p for p in scene)
     assert bridge.problems == {"dropped": 0, "not_json": 0, "refused": 0, "errors": 0}

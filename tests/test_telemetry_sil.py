@@ -304,24 +304,24 @@ def test_motors_records_follow_the_schema(flight_a):
     assert not check_records(recs, check)[:5]
     state = flight_a.rec.topic(SYSID, "state")
     motors = flight_a.rec.topic(SYSID, "motors")
-    assert_paired(state.t_s, motors.t_s)  # published together, one pair per period
-    _, js, km = np.intersect1d(state.t_s, motors.t_s, return_indices=True)
+    js, km = assert_paired(state.t_s, motors.t_s)  # published together, one pair per period
     airborne = ~state["landed"][js].astype(bool)
     assert airborne.sum() > 300
     hover = motors["rotor_rad_s"][km][airborne].mean()
     assert hover == pytest.approx(HOVER_RAD_S, rel=0.15)  # rad/s, not rpm (×9.5) nor rev/s (÷6.3)
 
 
-def assert_paired(a_t_s, b_t_s) -> None:
+def assert_paired(a_t_s, b_t_s) -> tuple[np.ndarray, np.ndarray]:
     """Two topics published together each period have the same simulated times, except that the recording's
-    start and its stop may each fall between the two puts of one period (seen once under a CPU hog: 993 state
-    records, 992 motors)."""
-    both = np.intersect1d(a_t_s, b_t_s)
+    start and its stop may each fall between the two puts of one period (twice under a CPU hog: 993 state records
+    with 992 motors, 996 with 995). Returns the indices of the paired records in each."""
+    both, ia, ib = np.intersect1d(a_t_s, b_t_s, return_indices=True)
     assert len(both) > 0
     for t in (a_t_s, b_t_s):
         inner = t[(t >= both[0]) & (t <= both[-1])]
         assert np.array_equal(inner, both), "a period with one record of the two, inside the recording"
         assert len(t) - len(inner) <= 2, f"{len(t) - len(inner)} unpaired records at the recording's two ends"
+    return ia, ib
 
 
 def test_control_records_follow_the_schema(flight_a):
