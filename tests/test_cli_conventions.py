@@ -194,10 +194,12 @@ def test_errors_are_one_clear_line_on_stderr(name, argv, err, tmp_path, capsys):
 
 def test_ctrl_c_stops_montecarlo_with_130_and_no_traceback(tmp_path):
     """SIGINT to the process group, as a terminal's Ctrl-C: the workers get it too. The command is started in a
-    session of its own and stopped by its pid (its process group) in any case."""
+    session of its own and stopped by its pid (its process group) in any case. 40 jobs: after the first is in the
+    table the other 39 take ~11 s on one worker (measured: all 40 in 16.8 s with start-up); 4 jobs had all
+    finished before the signal once, under a CPU hog. An interrupted campaign stops without running them."""
     out = tmp_path / "mc.csv"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "quadsil", "montecarlo", "--per-cell", "2", "--cases", "case2", "--controllers",
+        [sys.executable, "-m", "quadsil", "montecarlo", "--per-cell", "20", "--cases", "case2", "--controllers",
          "pid", "adaptive", "--duration", "20", "--workers", "1", "--out", str(out)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -216,4 +218,4 @@ def test_ctrl_c_stops_montecarlo_with_130_and_no_traceback(tmp_path):
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     assert stderr.strip().splitlines() == [f"quadsil montecarlo: interrupted: the finished flights are in {out}; "
                                            "the same command resumes"], stderr
-    assert "campaign: 4 jobs" in stdout
+    assert "campaign: 40 jobs" in stdout
