@@ -195,13 +195,21 @@ def test_errors_are_one_clear_line_on_stderr(name, argv, err, tmp_path, capsys):
 def test_ctrl_c_stops_montecarlo_with_130_and_no_traceback(tmp_path):
     """SIGINT to the process group, as a terminal's Ctrl-C: the workers get it too. The command is started in a
     session of its own and stopped by its pid (its process group) in any case. 40 jobs: after the first is in the
-    table the other 39 take ~11 s on one worker (measured: all 40 in 16.8 s with start-up); 4 jobs had all
-    finished before the signal once, under a CPU hog. An interrupted campaign stops without running them."""
+    table the other 39 take ~11 s on one worker (measured: all 40 in 16.8 s with start-up), so the campaign is
+    still running when the signal lands; an interrupted campaign stops without running them.
+
+    The child starts with SIGINT's default disposition, as from a terminal: a suite started in the background by
+    a non-interactive shell has SIGINT ignored (POSIX, no job control), a child inherits that, Python then never
+    raises KeyboardInterrupt and the campaign ran to its end (exit 0, twice under `make test-loaded` run so)."""
     out = tmp_path / "mc.csv"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "quadsil", "montecarlo", "--per-cell", "20", "--cases", "case2", "--controllers",
-         "pid", "adaptive", "--duration", "20", "--workers", "1", "--out", str(out)],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # a handler (not SIG_IGN) is reset at exec
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "quadsil", "montecarlo", "--per-cell", "20", "--cases", "case2", "--controllers",
+             "pid", "adaptive", "--duration", "20", "--workers", "1", "--out", str(out)],
+            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    finally:
+        signal.signal(signal.SIGINT, before)
     try:
         deadline = time.monotonic() + 60.0  # start-up: dask's LocalCluster, the worker's JIT cache load
         while not out.exists():  # the first flight is in the table: the cluster runs the others
