@@ -61,7 +61,8 @@ from quadsil_common.udp import SPIN_S, wait_readable
 
 COMPID = M.MAV_COMP_ID_AUTOPILOT1
 SELECT_TIMEOUT_S = 0.005  # the longest sleep between two looks at the wall-clock timers
-HOUSEKEEPING_S = 0.001  # wall-clock timers (watchdogs, retransmissions, 1 Hz heartbeat) checked this often
+HOUSEKEEPING_S = 0.005  # wall-clock timers (watchdogs, retransmissions, 1 Hz heartbeat) checked this often
+# (as often as the idle loop wakes: the shortest timer is 0.05 s; every 1 ms it ran at nearly every step)
 _ZERO_CMD = np.zeros(4)
 _RECEIVE, _CONTROL, _ANSWER, _STREAMS, _LINKS, _SERVICE = (
     phases.RECEIVE, phases.CONTROL, phases.ANSWER, phases.STREAMS, phases.LINKS, phases.SERVICE

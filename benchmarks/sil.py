@@ -13,7 +13,9 @@ process started here is stopped by its pid, also on failure.
    wait for the answer; autopilot receive + decode, control step, encode + send of the answer, and what it
    does after the answer (telemetry streams, housekeeping: overlapped with the simulator's physics); the
    transport = the simulator's wait minus the autopilot's critical path (two loopback hops).
-   The same with one datagram per message (the default link) for comparison.
+   The same with one datagram per message (the default link) for comparison, and (``--repeat`` flights, the
+   median) with both processes' Zenoh telemetry on at the default rates, recorded through a router
+   (``sil_realtime_factor_telemetry_on``).
 2. ``--speed 1``, a 60 s hover (``--realtime-seconds``): control period error |period − 4 ms| of the
    simulator's paced wake-ups (median, p99, max), the arrival jitter the autopilot sees, and the drift of
    simulated time against wall time (max over the flight).
@@ -75,10 +77,22 @@ def fly_pair(
     scenario: str = "paper",
     sim_args: tuple[str, ...] = ("--batch-set",),
     timeout_s: float = 300.0,
+    zenoh_endpoint: str | None = None,
 ) -> tuple[dict, dict, float]:
-    """One SIL flight of the real pair; (simulator stats, autopilot stats, wall s from start to exit)."""
+    """One SIL flight of the real pair; (simulator stats, autopilot stats, wall s from start to exit).
+
+    ``zenoh_endpoint``: both processes publish their Zenoh telemetry at the default rates to that router
+    (None: telemetry off)."""
     with tempfile.TemporaryDirectory(prefix="quadsil-bench-") as tmp:
         stats_path = Path(tmp) / "sim.json"
+        if zenoh_endpoint is None:
+            sim_tel, ap_tel = ("--telemetry-rate", "0"), ()
+        else:
+            from quadsil_common.zenoh_config import client_config_json5
+
+            conf = Path(tmp) / "zenoh.json5"
+            conf.write_text(client_config_json5([zenoh_endpoint]) + "\n", encoding="utf-8")
+            sim_tel, ap_tel = ("--zenoh-config", str(conf)), ("--zenoh", zenoh_endpoint)
         ap_log = Path(tmp) / "ap.log"
         sim_log = Path(tmp) / "sim.log"
         hil = free_udp_port()
@@ -91,7 +105,7 @@ def fly_pair(
                     [sys.executable, "-m", "simulator", "--scenario", scenario, "--seed", "0",
                      "--speed", f"{speed:g}", "--physics-rate", f"{PHYSICS_RATE_HZ:g}",
                      "--control-rate", f"{CONTROL_RATE_HZ:g}", "--hil-port", str(hil),
-                     "--duration", f"{seconds_sim:g}", "--telemetry-rate", "0", "--hold-start",
+                     "--duration", f"{seconds_sim:g}", *sim_tel, "--hold-start",
                      "--stats-json", str(stats_path), *sim_args],
                     cwd=REPO, env=env, stdout=out, stderr=subprocess.STDOUT,
                 ))
@@ -101,7 +115,7 @@ def fly_pair(
                      "--controller", "adaptive", "--preset", "default", "--hil-port", str(hil),
                      "--control-rate", f"{CONTROL_RATE_HZ:g}",
                      "--gcs-port", str(free_udp_port()), "--api-port", str(free_udp_port()),
-                     "--gcs-remote", str(free_udp_port()), "--api-remote", str(free_udp_port())],
+                     "--gcs-remote", str(free_udp_port()), "--api-remote", str(free_udp_port()), *ap_tel],
                     cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=err,
                 ))
             rc = procs[0].wait(timeout=timeout_s)
@@ -139,6 +153,36 @@ def exchange_split(sim: dict, ap: dict) -> dict[str, float]:
         "ap_wait_for_set": a.get("wait", float("nan")),
         "transport": s["wait"] - critical,
     }
+
+
+def telemetry_on(seconds_sim: float, repeat: int):
+    """The speed-0 flight with both processes' Zenoh telemetry at the default rates, through a router hosted here,
+    recorded by a :class:`gcs_scripts.telemetry.Recorder` (what a user streaming to a viewer runs); the GCS and
+    API streams at their defaults as in every flight here. ((median flight), samples recorded in it, factors of
+    all), or None without a router."""
+    from gcs_scripts.telemetry import Recorder
+    from quadsil.launcher import host_router
+    from quadsil_common.zenoh_config import client_config, free_local_port
+
+    runs = []
+    for _ in range(repeat):
+        router = host_router(free_local_port(), lambda _text: None)
+        if router is None:
+            return None
+        try:
+            with tempfile.TemporaryDirectory(prefix="quadsil-bench-rec-") as rec_dir:
+                rec = Recorder(Path(rec_dir) / "rec", config=client_config([router.endpoint], open_timeout_ms=5000))
+                rec.start()
+                try:
+                    flight = fly_pair(seconds_sim, speed=0.0, zenoh_endpoint=router.endpoint)
+                finally:
+                    samples = sum(rec.stop().values())
+        finally:
+            router.close()
+        runs.append((flight, samples))
+    runs.sort(key=lambda r: r[0][0]["real_time_factor"])
+    flight, samples = runs[len(runs) // 2]
+    return flight, samples, [r[0][0]["real_time_factor"] for r in runs]
 
 
 RESPONDER = textwrap.dedent(
@@ -219,6 +263,19 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in exchange_split(sim, apst).items():
         print(f"sil_exchange_{k}: {v:.1f} us")
     print(f"sil_resends_speed0: {sim['resends']} count")
+    sys.stdout.flush()
+
+    tel = telemetry_on(n, max(1, args.repeat))
+    if tel is None:
+        print("# sil_realtime_factor_telemetry_on: not measured (no Zenoh router)")
+    else:
+        (sim, apst, _), samples, factors = tel
+        print(f"sil_realtime_factor_telemetry_on: {sim['real_time_factor']:.1f} x")
+        print(f"sil_realtime_factor_telemetry_on_min: {min(factors):.1f} x")
+        print(f"sil_realtime_factor_telemetry_on_max: {max(factors):.1f} x")
+        print(f"sil_exchange_telemetry_on: {sim['exchange_us']:.1f} us")
+        print(f"sil_exchange_telemetry_on_ap_after_answer: {exchange_split(sim, apst)['ap_after_answer']:.1f} us")
+        print(f"sil_telemetry_on_samples_recorded: {samples} count")
     sys.stdout.flush()
 
     sim, apst, _ = fly_pair(n, speed=0.0, sim_args=())

@@ -200,6 +200,8 @@ class VehicleProcesses:
             common += [f"--home={home}"]  # one token: a southern latitude starts with '-'
         # Only the simulator paces: the autopilot's clock is the simulator's time_usec, it takes no --speed.
         sim = list(sim_cmd or [sys.executable, "-m", "simulator"]) + common + ["--speed", f"{speed:g}"]
+        if sim_cmd is None:  # our autopilot reads a whole set in one datagram: one sendto a step, not three or
+            sim.append("--batch-set")  # four (docs/contracts.md, HIL link); --no-batch-set in sim_args wins
         if scenario is not None:
             sim += ["--scenario", str(scenario)]
         if physics_rate_hz is not None:

@@ -123,8 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="when the autopilot is lost: exit with code 3 (default) or free-run with motors off")
     p.add_argument("--wait-for-autopilot", action=argparse.BooleanOptionalAction, default=True,
                    help="keep the world paused at t=0 until the autopilot's first datagram (default: yes)")
-    p.add_argument("--batch-set", action="store_true",
-                   help="send each HIL set as one datagram of concatenated MAVLink frames")
+    p.add_argument("--batch-set", action=argparse.BooleanOptionalAction, default=False,
+                   help="send each HIL set as one datagram of concatenated MAVLink frames (quadsil's launcher "
+                        "turns it on for its own pair)")
     p.add_argument("--hold-start", action="store_true",
                    help="hold t=0 and re-send the first HIL set until the autopilot's first answer "
                         "(lockstep from exactly t=0) instead of free-running with motors off until then; "

@@ -2,9 +2,12 @@
 (56)."""
 
 import math
+from dataclasses import FrozenInstanceError, replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from autopilot.mission import executor as ex
 from autopilot.mission.executor import (
@@ -615,3 +618,28 @@ def test_set_current_when_not_running_only_moves_the_current_item():
     plan = [wp(0, 5.0, 0.0, 5.0), wp(1, 10.0, 0.0, 5.0)]
     state, events = ex.set_current(0.0, view((0, 0, 0), landed=True), plan, ex.ExecState(), 1, PARAMS)
     assert events == [CurrentChanged(1)] and state.seq == 1 and state.phase == Phase.IDLE
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    phase=st.sampled_from(list(Phase)),
+    seq=st.integers(0, 500),
+    leg=st.none() | st.builds(ex.Leg, st.tuples(*[st.floats(-1e3, 1e3)] * 3), st.tuples(*[st.floats(-1e3, 1e3)] * 3),
+                              st.floats(1e-3, 20.0), st.floats(0.0, 1e4)),
+    psi=st.floats(-4.0, 4.0),
+    speed=st.none() | st.floats(0.1, 20.0),
+    jumps=st.lists(st.tuples(st.integers(0, 50), st.integers(-1, 10)), max_size=4).map(tuple),
+    flags=st.tuples(st.booleans(), st.booleans(), st.booleans(), st.booleans()),
+    now=st.floats(0.0, 1e5),
+)
+def test_the_per_step_time_stamp_is_dataclasses_replace(phase, seq, leg, psi, speed, jumps, flags, now):
+    """executor._stamped (run every control step instead of dataclasses.replace, ~7x cheaper) against replace
+    itself, the oracle: equal, of the same type, still frozen, and the input state unchanged."""
+    state = ex.ExecState(phase=phase, seq=seq, leg=leg, psi_rad=psi, speed_m_s=speed, jumps_left=jumps,
+                         auto_takeoff=flags[0], airborne=flags[1], mission_started=flags[2], mission_done=flags[3],
+                         last_step_s=-math.inf)
+    got = ex._stamped(state, now)
+    assert got == replace(state, last_step_s=now) and type(got) is ex.ExecState
+    assert state.last_step_s == -math.inf and got.last_step_s == now
+    with pytest.raises(FrozenInstanceError):
+        got.seq = seq + 1

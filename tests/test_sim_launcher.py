@@ -92,6 +92,19 @@ def test_marker_matches_the_simulator():
     assert launcher.LOCKSTEP_MARKER == LOCKSTEP_MARKER
 
 
+def test_our_pair_sends_whole_sets_and_sim_args_can_turn_it_off():
+    """The launcher's own simulator sends each HIL set as one datagram (docs/contracts.md, HIL link); a
+    replacement simulator command gets no such option, and ``--no-batch-set`` in sim_args wins (argparse: last)."""
+    from simulator.__main__ import build_parser
+
+    ours = VehicleProcesses(0, hil_port=free_udp_port()).sim_cmdline
+    assert "--batch-set" in ours and build_parser().parse_args(ours[3:]).batch_set is True
+    off = VehicleProcesses(0, hil_port=free_udp_port(), sim_args=["--no-batch-set"]).sim_cmdline
+    assert build_parser().parse_args(off[3:]).batch_set is False
+    assert "--batch-set" not in VehicleProcesses(0, sim_cmd=[sys.executable, "fake_sim.py"]).sim_cmdline
+    assert build_parser().parse_args([]).batch_set is False  # the bare simulator: one message a datagram (PX4's)
+
+
 def test_vehicle_processes_reach_lockstep_and_stop_by_pid(fake_autopilot):
     v = _vehicle(fake_autopilot, autopilot_args=["--extra-flag", "x"])
     with v:

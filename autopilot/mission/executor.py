@@ -669,9 +669,18 @@ def step(
     """One executor step at ``now_s``: the reference to track, the new state and what happened."""
     items = _items(plan)
     events: list[ExecEvent] = []
-    state = _settle(now_s, vehicle, items, state, params, events)
-    state = replace(state, last_step_s=now_s)
+    state = _stamped(_settle(now_s, vehicle, items, state, params, events), now_s)
     return _setpoint(now_s, vehicle, state), state, events
+
+
+def _stamped(state: ExecState, now_s: float) -> ExecState:
+    """``replace(state, last_step_s=now_s)`` without dataclasses.replace's per-field work (it ran every control
+    step): a copy of the frozen instance's fields with the one changed."""
+    new = object.__new__(ExecState)
+    fields = new.__dict__
+    fields.update(state.__dict__)
+    fields["last_step_s"] = now_s
+    return new
 
 
 def start_mission(

@@ -33,6 +33,7 @@ from autopilot.setpoints import Setpoint
 from quadsil_common.geo import geodetic_to_ned
 
 CLIMB_MODES = (Mode.TAKEOFF, Mode.MISSION)  # modes that take off when armed on the ground
+_PARAM_FIELDS, _PARAM_NAMES = tuple(ex.PARAM_NAMES), tuple(ex.PARAM_NAMES.values())
 
 
 class Navigator:
@@ -47,17 +48,24 @@ class Navigator:
         self.takeoff_alt_rel_m: float | None = None  # NAV_TAKEOFF's altitude above home (None: MIS_TAKEOFF_ALT)
         self._rally_plan = None  # the RALLY plan whose points are in _rally_ne
         self._rally_ne: tuple[tuple[float, float], ...] = ()
+        self._params_key: tuple | None = None  # the parameter values _params was built from
+        self._params: ex.MissionParams | None = None
 
     # --- what the executor sees ------------------------------------------------------------------------------
     def mission_params(self) -> ex.MissionParams:
-        prm = self.f.prm
-        return ex.MissionParams(**{k: float(prm[n]) for k, n in ex.PARAM_NAMES.items()})
+        """The executor's parameters now (rebuilt only when one of their values changed: asked every step)."""
+        key = tuple(map(self.f.prm.__getitem__, _PARAM_NAMES))
+        if key != self._params_key:
+            self._params_key = key
+            self._params = ex.MissionParams(**{k: float(v) for k, v in zip(_PARAM_FIELDS, key, strict=True)})
+        return self._params
 
     def view(self) -> ex.VehicleView:
         f = self.f
         s = f.snap
         p = s.p_ned_m if s else (0.0, 0.0, 0.0)
-        home = tuple(f.home_ned)
+        h = f.commander.home  # Flight.home_ned's values without its array (this runs every step)
+        home = h.p_ned_m if h is not None else tuple(p)
         return ex.VehicleView(
             p,
             s.v_ned_m_s if s else (0.0, 0.0, 0.0),
