@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO
 
+import orjson
 from mcap.exceptions import InvalidMagic
 from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -147,9 +148,9 @@ class McapRecordingWriter:
 def _is_json_object(payload: bytes, encoding: str) -> bool:
     if not (encoding.startswith("application/json") or encoding.startswith("text/json")):
         return False
-    try:
-        return isinstance(json.loads(payload), dict)
-    except ValueError:
+    try:  # strict JSON only (as sample_line): orjson is ~5x faster, and a deep nesting is no RecursionError
+        return isinstance(orjson.loads(payload), dict)
+    except orjson.JSONDecodeError:
         return False
 
 

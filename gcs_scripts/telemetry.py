@@ -34,6 +34,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
+import orjson
 import zenoh
 import zenoh.ext
 
@@ -112,7 +113,9 @@ def _extract(sample: zenoh.Sample) -> tuple[float, str, str, bytes, str]:
 def sample_line(rx_s: float, key: str, kind: str, payload: bytes, encoding: str) -> str:
     """One JSON Lines record: `{"rx_s": unix receive time, "key": ..., "rec": <the published JSON>}`.
 
-    JSON payloads are spliced in verbatim (no re-encoding); others are kept as `text`, a delete as `kind`.
+    JSON payloads are spliced in verbatim (no re-encoding); others are kept as `text`, a delete as `kind`. Only
+    strict JSON is spliced (orjson's parser: no NaN or Infinity, no number beyond a double, nesting to 1024
+    deep), so every line is strict JSON; any other payload is kept whole as `text`.
     """
     head = f'{{"rx_s":{rx_s:.6f},"key":{json.dumps(key)}'
     if kind != "put":
@@ -120,9 +123,11 @@ def sample_line(rx_s: float, key: str, kind: str, payload: bytes, encoding: str)
     text = payload.decode("utf-8", errors="replace")
     if encoding.startswith("application/json") or encoding.startswith("text/json"):
         try:
-            json.loads(text)  # a corrupt payload must not corrupt the line
+            # a corrupt payload must not corrupt the line; orjson: ~5x faster than json.loads, and a deep
+            # nesting is a decode error here, not a RecursionError that would lose the sample
+            orjson.loads(text)
             return f'{head},"rec":{text}}}\n'
-        except ValueError:
+        except orjson.JSONDecodeError:
             pass
     return f'{head},"encoding":{json.dumps(encoding)},"text":{json.dumps(text)}}}\n'
 

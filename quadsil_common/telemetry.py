@@ -6,8 +6,11 @@ raise, whether or not a router is there, and must cost the control loop only a f
 - the session is opened in a background thread (a client with no router waits in `zenoh.open`); until it is
   open, a stream record is dropped and counted (a reliable one is queued);
 - `publish()` only snapshots the record (arrays -> lists, containers copied, ~5 µs) and queues it; a worker
-  thread encodes JSON and calls `put`. JSON of a 40-number record costs 25-90 µs, and in lockstep the worker
-  does it while the control loop waits for its next sensor packet. Queues are bounded: full = drop + count;
+  thread encodes JSON and calls `put`. The worker holds the GIL while it encodes, so whatever it does there
+  delays the control loop of its process: it encodes with orjson (a 55-number record: ~4 µs where the standard
+  library's `json` took ~35-60 µs: float formatting) and wakes once per `WORKER_BATCH_S` at most, taking
+  everything queued meanwhile (one hand-over of the GIL per batch, not per record). Queues are bounded: full =
+  drop + count;
 - every topic goes out through Zenoh's `AdvancedPublisher` (`zenoh.ext`): a cache, sequence numbers with a
   heartbeat, publisher detection, `CongestionControl.BLOCK` on the worker (congestion fills our bounded queue,
   counted, instead of Zenoh's, silent), `express=False` (batched; `express=True` lost samples on a 2-core box);
@@ -43,6 +46,7 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import orjson
 import zenoh
 import zenoh.ext
 
@@ -70,6 +74,9 @@ EVENT_QUEUE_SIZE = RELIABLE_HOLD  # reliable records queued before the session h
 STREAM_CACHE = STREAM_HOLD = 2048
 # While stream records are held, every this-many-th one re-reads Zenoh's matching status (1 s at 50 Hz).
 MATCHING_RECHECK = 50
+# The worker's pause between two batches (wall clock): the latency it adds to a record, at most; the records a
+# process publishes meanwhile (~15 at 20x real time) go out in one go.
+WORKER_BATCH_S = 0.01
 HEARTBEAT_S = 0.5  # the AdvancedPublisher's heartbeat: a subscriber notices a lost last record within this
 
 
@@ -128,17 +135,67 @@ def _finite(o: Any) -> Any:
         return o
 
 
+_LEAF = frozenset({float, int, str, bool, type(None)})
+
+
+def _key(k: Any) -> str:
+    """A dict key as JSON writes it (json's rule; an Enum by its name)."""
+    if type(k) is str:
+        return k
+    if isinstance(k, enum.Enum):
+        return k.name
+    if isinstance(k, str):
+        return str.__str__(k)
+    if k is None or isinstance(k, bool):
+        return json.dumps(k)
+    if isinstance(k, int):
+        return str(int(k))
+    if isinstance(k, float):
+        return json.dumps(float(k))  # 'NaN' / 'Infinity' for a non-finite key, as json does
+    raise TypeError(f"keys must be str, int, float, bool or None, not {type(k).__name__}")
+
+
+def _plain(o: Any) -> Any:
+    """`o` in exact JSON types (dict with str keys, list, str, int, float, bool, None): numpy arrays and
+    scalars as lists and numbers, every Enum by its name (str- and IntEnums too), sets as sorted lists, tuples
+    and Mappings as lists and dicts, subclasses of str, int and float as their base value. TypeError for
+    anything else. What orjson then writes needs no `default` (it would write an Enum by its value)."""
+    t = type(o)
+    if t in _LEAF:
+        return o
+    if t is list or t is tuple:
+        return [x if type(x) in _LEAF else _plain(x) for x in o]
+    if t is dict or isinstance(o, Mapping):
+        return {(k if type(k) is str else _key(k)): (v if type(v) in _LEAF else _plain(v)) for k, v in o.items()}
+    if isinstance(o, enum.Enum):
+        return o.name
+    if isinstance(o, str):
+        return str.__str__(o)
+    if isinstance(o, int):
+        return int(o)
+    if isinstance(o, float):
+        return float(o)
+    if isinstance(o, (list, tuple)):
+        return [_plain(x) for x in o]
+    return _plain(_json_default(o))
+
+
 def encode_record(record: Mapping[str, Any], tx: tuple[int, int] | None = None) -> str:
     """The JSON text published for `record`: `{"schema": N, "tx_seq": n, "tx_dropped": d, ...record}` (the
-    `tx` fields only when given), compact, strict (no NaN)."""
+    `tx` fields only when given), compact, strict (NaN and ±inf as null), in `_plain`'s types.
+
+    orjson writes it: ~10x faster than `json`, and this runs on the worker holding the GIL; an integer beyond
+    64 bits, which orjson refuses, sends the record through `json` instead (the same value). Floats are
+    spelt the shortest way that reads back the same double (`1e-05` may come as `0.00001`)."""
     if tx is None:
         rec = {"schema": SCHEMA_VERSION, **record}
     else:
         rec = {"schema": SCHEMA_VERSION, "tx_seq": tx[0], "tx_dropped": tx[1], **record}
+    plain = _plain(rec)
     try:
-        return json.dumps(rec, separators=(",", ":"), allow_nan=False, default=_json_default)
-    except ValueError:  # a non-finite float somewhere
-        return json.dumps(_finite(rec), separators=(",", ":"), allow_nan=False, default=_json_default)
+        return orjson.dumps(plain).decode()  # orjson writes NaN and ±inf as null
+    except TypeError:  # an integer beyond 64 bits
+        return json.dumps(_finite(plain), separators=(",", ":"), allow_nan=False)
 
 
 def _answer(k: str, fn: Callable[[], Any], on_error: Callable[[BaseException], None]):
@@ -493,15 +550,25 @@ class TelemetryPublisher:
         self._declared.append(session.declare_queryable(k, _answer(k, fn, lambda e: self._error(name, e))))
 
     def _work(self, q: queue.SimpleQueue) -> None:
-        """Worker: encode and put, in order, until close() sends None."""
+        """Worker: encode and put, in order, until close() sends None. It sleeps on the queue for a record,
+        sends it and all that came meanwhile, then pauses WORKER_BATCH_S before it looks again: in lockstep at
+        20x real time a process publishes ~1500 records a wall second, and a wake-up per record (a context
+        switch and a hand-over of the GIL in the middle of the control loop's socket calls) cost the loop more
+        than the encoding itself (docs/telemetry.md, "Delivery and cost")."""
         while True:
             item = q.get()
+            while item is not None:
+                topic, record, tx = item
+                try:
+                    pub = self._pubs.get(topic) or self._declare_publisher(topic)  # new topic: declare once
+                    pub.put(encode_record(record, tx))  # a BLOCK put (events) may wait here, never in the caller
+                except Exception as e:  # noqa: BLE001
+                    if not self._closing.is_set():
+                        self._error(topic, e)
+                try:
+                    item = q.get_nowait()
+                except queue.Empty:
+                    break
             if item is None:
                 return
-            topic, record, tx = item
-            try:
-                pub = self._pubs.get(topic) or self._declare_publisher(topic)  # new topic: declare once
-                pub.put(encode_record(record, tx))  # a BLOCK put (events) may wait here, never in the caller
-            except Exception as e:  # noqa: BLE001
-                if not self._closing.is_set():
-                    self._error(topic, e)
+            time.sleep(WORKER_BATCH_S)

@@ -107,6 +107,19 @@ def test_the_mcap_reader_sees_a_channel_with_its_schema_per_key(tmp_path):
     assert any("quadsil/7/weird (zenoh/bytes)" in n for n in loaded.notes)  # kept, and said not loaded
 
 
+def test_a_json_payload_no_parser_can_take_is_kept_beside_the_json_channel(tmp_path):
+    """A nesting deeper than any parser's stack (json.loads raised RecursionError: the sample was lost as a
+    write error) and a NaN literal are recorded, on the key's channel of their own encoding, not as records."""
+    rec = Recorder(tmp_path / "rec", session=_Session(), format="mcap").start()
+    for payload in (b"[" * 5000 + b"]" * 5000, b'{"t_s":NaN}'):
+        rec.offer("s", (time.time(), "quadsil/7/status", "put", payload, "application/json"))
+    assert rec.stop() == {"7/status": 2}
+    assert json.loads((tmp_path / "rec" / "meta.json").read_text())["problems"]["write_errors"] == 0
+    with open(tmp_path / "rec" / MCAP_FILE, "rb") as f:
+        chans = {c.message_encoding for _, c, _ in make_reader(f).iter_messages()}
+    assert chans == {"application/json"}  # not the "json" channel, whose messages must be records
+
+
 def test_report_scores_an_mcap_recording_as_the_same_jsonl_one(tmp_path):
     vehicles = {1: [flight_records("adaptive", 0.3)], 2: [flight_records("pid", 0.8)]}
     jsonl = rp.report(write_recording(tmp_path / "jsonl", vehicles), figures=False, out=lambda s: None)

@@ -147,6 +147,77 @@ def test_encode_record_is_strict_json_with_schema_and_the_callers_t_s():
     }
 
 
+class Level(enum.IntEnum):
+    HIGH = 2
+
+
+class Phase(str, enum.Enum):  # noqa: UP042 - the str-Enum kind is what is tested
+    TAKEOFF = "takeoff"
+
+
+_leaves = st.one_of(
+    st.none(), st.booleans(), st.integers(min_value=-(2**70), max_value=2**70), st.floats(),
+    st.text(max_size=8), st.sampled_from([Mode.AUTO, Level.HIGH, Phase.TAKEOFF]),
+    st.floats(width=32).map(np.float32), st.floats().map(np.float64), st.integers(-5, 5).map(np.int64),
+    st.lists(st.floats(), max_size=4).map(np.array), st.frozensets(st.integers(-3, 3), max_size=3),
+)
+_records = st.recursive(
+    _leaves,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4), st.lists(inner, max_size=3).map(tuple),
+        st.dictionaries(st.one_of(st.text(max_size=6), st.integers(-3, 3), st.booleans()), inner, max_size=4),
+    ),
+    max_leaves=24,
+)
+
+
+def _documented(o):
+    """The record as docs/telemetry.md says it arrives, written out plainly (a second implementation): numpy
+    as lists and numbers, Enums as their names, sets sorted, NaN and ±inf as null, keys as json writes them."""
+    if isinstance(o, enum.Enum):
+        return o.name
+    if isinstance(o, (bool, type(None), str)):
+        return o
+    if isinstance(o, (int, np.integer)):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if np.isfinite(o) else None
+    if isinstance(o, np.ndarray):
+        return [_documented(x) for x in o.tolist()]
+    if isinstance(o, frozenset):
+        return [_documented(x) for x in sorted(o)]
+    if isinstance(o, (list, tuple)):
+        return [_documented(x) for x in o]
+    return {json.loads(json.dumps({k: 0})).popitem()[0]: _documented(v) for k, v in o.items()}
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    st.dictionaries(st.text(max_size=6), _records, max_size=6),
+    st.none() | st.tuples(st.integers(0, 9), st.integers(0, 9)),
+)
+def test_encode_record_writes_every_record_as_documented(record, tx):
+    """encode_record (orjson, or json for an integer beyond 64 bits) against the documented rules: the same
+    value for any record (Enums of each kind, numpy scalars and arrays, sets, NaN and inf, big integers, keys
+    that are not str, nesting), strict JSON, the keys in order behind the schema/tx prefix tx_of reads."""
+    head = {"schema": SCHEMA_VERSION}
+    if tx is not None:
+        head.update(tx_seq=tx[0], tx_dropped=tx[1])
+    got = encode_record(record, tx)
+    out = json.loads(got, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert out == _documented({**head, **record})
+    assert list(out) == list(_documented({**head, **record}))
+    if tx is not None:
+        assert tx_of(got.encode()) == tx
+
+
+def test_encode_record_refuses_what_json_cannot_write():
+    with pytest.raises(TypeError):
+        encode_record({"x": object()})
+    with pytest.raises(TypeError):
+        encode_record({"x": {(1, 2): 0}})  # a tuple key, as json refuses it
+
+
 def test_snapshot_decouples_from_later_mutation():
     a = np.zeros(3)
     lst = [1.0, 2.0]

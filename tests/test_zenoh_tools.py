@@ -84,6 +84,15 @@ def test_sample_line_keeps_json_verbatim_and_wraps_the_rest():
     assert json.loads(sample_line(1.5, "quadsil/1/state", "delete", b"", ""))["kind"] == "delete"
 
 
+@pytest.mark.parametrize("payload", [b'{"x":NaN}', b'{"x":1e400}', b"[" * 5000 + b"]" * 5000])
+def test_sample_line_keeps_a_payload_that_is_not_strict_json_as_text(payload):
+    """Only strict JSON is spliced (a line is always strict JSON: no NaN, no number beyond a double); a nesting
+    deeper than any parser's stack is kept as text too, not lost (json.loads raised RecursionError there)."""
+    out = sample_line(1.5, "quadsil/1/state", "put", payload, "application/json")
+    line = json.loads(out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert line["text"] == payload.decode() and "rec" not in line
+
+
 def test_recorder_writes_every_sample_and_the_report_loader_scores_it(router, tmp_path):
     """A synthetic flight with a known error: |P - P_d| = 0.5 m, |Θ - Θ_d| = 0.1 rad, τ = (0.3, 0.4, 0)."""
     tool = zenoh.open(client_config([router.endpoint]))
