@@ -264,3 +264,36 @@ def test_yaw_reference_crossing_pi_does_not_kick_the_filter():
         c.step(meas, Reference(np.zeros(3), psi_d))
         yaw_rates.append(c.internals()["euler_d_dot_rad_s"][2])
     assert np.abs(np.array(yaw_rates[100:]) - rate).max() < 1e-6  # Θ̇_d stays the ramp's slope
+
+
+@pytest.mark.parametrize("kind", ["adaptive", "nonadaptive", "pid", "se3"])
+def test_internals_are_the_output_row_named(kind):
+    """internals() against the output row read slot by slot through OUT_LAYOUT (the per-key numpy reading it
+    replaced): every slot of the kind under its telemetry name, the same numbers, vectors as lists."""
+    renames = {"pid": {"eta_hat_m_s2": "i_pos_m_s2", "zeta_hat_rad_s2": "i_att_rad_s2",
+                       "omega_d_rad_s": "omega_ref_rad_s"},
+               "se3": {"e_rad": "e_r", "omega_d_rad_s": "omega_ref_rad_s"}}.get(kind, {})
+    smc_bs = {"s_m_s", "eta_hat_m_s2", "omega_d_rad_s", "omega_c_rad_s", "omega_c_dot_rad_s2", "alpha_rad", "e_rad",
+              "zeta_hat_rad_s2"}
+    slots = {"pid": set(), "se3": {"omega_c_rad_s", "omega_c_dot_rad_s2"}}.get(kind, smc_bs)
+    c = make_controller(kind)
+    meas = hover_meas()
+    c.reset(meas, Reference(meas.p_ned_m, 0.3), rotor_rad_s=NOM.hover_omega_rad_s)
+    for k in range(5):
+        c.step(measurement(meas.p_ned_m + [0.1 * k, 0.0, 0.0], [0.2, 0.0, 0.0], [0.01 * k, 0.0, 0.3], np.zeros(3)),
+               Reference(meas.p_ned_m + np.array([1.0, -0.5, 0.2]), 0.5))
+    it = c.internals()
+    out = c._out
+    common = {"p_d_ned_m", "pd_dot_ned_m_s", "pd_ddot_ned_m_s2", "p_err_ned_m", "u_m_s2", "u_applied_m_s2", "thrust_n",
+              "euler_d_rad", "euler_d_dot_rad_s", "z1_rad", "z2_rad_s", "torque_nm", "thrust_alloc_n",
+              "torque_alloc_nm", "omega_want_rad_s", "omega_hat_rad_s", "voltage_v", "motor_cmd", "tilt_limited",
+              "saturated"}
+    want = {}
+    for key in sorted(common | slots | set(renames)):
+        a, n = OUT_LAYOUT[key]
+        want[renames.get(key, key)] = float(out[a]) if n == 1 else list(out[a:a + n])
+        if key in renames and key in common | slots:
+            want[key] = float(out[a]) if n == 1 else list(out[a:a + n])
+    want["tilt_limited"], want["saturated"] = bool(want["tilt_limited"]), bool(want["saturated"])
+    assert it == want
+    assert all(type(v) in (float, bool, list) for v in it.values())

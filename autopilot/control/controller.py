@@ -493,22 +493,29 @@ class Controller:
         return self._st.copy()
 
     def internals(self) -> dict:
-        """The latest step's internals for telemetry (names carry units; empty before the first step)."""
+        """The latest step's internals for telemetry (names carry units; empty before the first step): floats,
+        two bools, and lists of floats for vectors (one ``tolist`` of the output row and list slices: ~3 µs
+        where a numpy slice and copy per key took ~20 µs, once per control record)."""
         if self._out is None:
             return {}
-        keys, renames = {KIND_PID: (_COMMON_KEYS, _PID_RENAMES),
-                         KIND_SE3: (_COMMON_KEYS + _SE3_KEYS, _SE3_RENAMES)}.get(self._code,
-                                                                                 (_COMMON_KEYS + _SMC_BS_KEYS, {}))
-        d = {}
-        for k in keys:
-            a, n = OUT_LAYOUT[k]
-            d[k] = float(self._out[a]) if n == 1 else self._out[a:a + n].copy()
-        for k, new in renames.items():
-            a, n = OUT_LAYOUT[k]
-            d[new] = self._out[a:a + n].copy()
+        row = self._out.tolist()
+        d = {k: (row[a] if n == 1 else row[a:a + n]) for k, a, n in _INTERNALS[self._code]}
         d["tilt_limited"] = bool(d["tilt_limited"])
         d["saturated"] = bool(d["saturated"])
         return d
+
+
+def _internals_layout(keys: tuple[str, ...], renames: dict[str, str]) -> tuple[tuple[str, int, int], ...]:
+    """(name in the record, offset in the output row, length) of a kind's internals, renamed slots last."""
+    return tuple((k, *OUT_LAYOUT[k]) for k in keys) + tuple((new, *OUT_LAYOUT[k]) for k, new in renames.items())
+
+
+_INTERNALS = {
+    KIND_ADAPTIVE: _internals_layout(_COMMON_KEYS + _SMC_BS_KEYS, {}),
+    KIND_NONADAPTIVE: _internals_layout(_COMMON_KEYS + _SMC_BS_KEYS, {}),
+    KIND_PID: _internals_layout(_COMMON_KEYS, _PID_RENAMES),
+    KIND_SE3: _internals_layout(_COMMON_KEYS + _SE3_KEYS, _SE3_RENAMES),
+}
 
 
 def make_controller(kind: str, preset: str = "default", overrides: Mapping[str, float] | None = None,
