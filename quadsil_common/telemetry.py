@@ -7,8 +7,8 @@ raise, whether or not a router is there, and must cost the control loop only a f
   open, a stream record is dropped and counted (a reliable one is queued);
 - `publish()` only snapshots the record (arrays -> lists, containers copied, ~5 µs) and queues it; a worker
   thread encodes JSON and calls `put`. The worker holds the GIL while it encodes, so whatever it does there
-  delays the control loop of its process: it encodes with orjson (a 55-number record: ~4 µs where the standard
-  library's `json` took ~35-60 µs: float formatting) and wakes once per `WORKER_BATCH_S` at most, taking
+  delays the control loop of its process: it encodes with orjson (a 53-number control record: 12 µs where the
+  standard library's `json` took 27 µs, mostly float formatting) and wakes once per `WORKER_BATCH_S` at most, taking
   everything queued meanwhile (one hand-over of the GIL per batch, not per record). Queues are bounded: full =
   drop + count;
 - every topic goes out through Zenoh's `AdvancedPublisher` (`zenoh.ext`): a cache, sequence numbers with a
@@ -184,7 +184,8 @@ def encode_record(record: Mapping[str, Any], tx: tuple[int, int] | None = None) 
     """The JSON text published for `record`: `{"schema": N, "tx_seq": n, "tx_dropped": d, ...record}` (the
     `tx` fields only when given), compact, strict (NaN and ±inf as null), in `_plain`'s types.
 
-    orjson writes it: ~10x faster than `json`, and this runs on the worker holding the GIL; an integer beyond
+    orjson writes it (2 µs for a 53-number control record, and 9 µs for `_plain`'s walk, against 27 µs with
+    `json`: this runs on the worker, holding the GIL); an integer beyond
     64 bits, which orjson refuses, sends the record through `json` instead (the same value). Floats are
     spelt the shortest way that reads back the same double (`1e-05` may come as `0.00001`)."""
     if tx is None:
