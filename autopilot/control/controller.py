@@ -494,8 +494,8 @@ class Controller:
 
     def internals(self) -> dict:
         """The latest step's internals for telemetry (names carry units; empty before the first step): floats,
-        two bools, and lists of floats for vectors (one ``tolist`` of the output row and list slices: ~3 µs
-        where a numpy slice and copy per key took ~20 µs, once per control record)."""
+        two bools, and lists of floats for vectors (one ``tolist`` of the output row and list slices: 5.9 µs
+        where a numpy slice and copy per key took 14.1 µs, adaptive kind, hot loop; once per control record)."""
         if self._out is None:
             return {}
         row = self._out.tolist()
