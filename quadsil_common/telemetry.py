@@ -418,7 +418,10 @@ class TelemetryPublisher:
         return True
 
     def close(self) -> None:
-        """Undeclare the liveliness token and close the session; idempotent, safe from any thread."""
+        """Take no more records, let the workers send what is queued, then undeclare the liveliness token and
+        close the session; idempotent, safe from any thread. (The publishers stay until the workers are done:
+        a worker that found them gone lost the records still queued, uncounted; with WORKER_BATCH_S up to
+        10 ms of them.)"""
         with self._lock:
             if self._closing.is_set():
                 return
@@ -426,13 +429,14 @@ class TelemetryPublisher:
             self._ready = False
             if self._state != "off":
                 self._state = "closed"
+        for q in (self._streams, self._events):
+            q.put(None)  # behind every queued record: a worker sends those first
+        for w in self._workers:
+            w.join(timeout=2.0)  # a worker stuck in a BLOCK put is a daemon and dies with the session
+        with self._lock:
             session, self._session = self._session, None
             token, self._token = self._token, None
             self._pubs = {}
-        for q in (self._streams, self._events):
-            q.put(None)
-        for w in self._workers:
-            w.join(timeout=2.0)  # a worker stuck in a BLOCK put is a daemon and dies with the session
         if session is not None:
             try:
                 if token is not None:

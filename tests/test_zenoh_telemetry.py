@@ -294,6 +294,28 @@ def test_records_arrive_complete_in_order_as_json(router):
         col.close()
 
 
+def test_close_sends_every_record_still_queued(router):
+    """A process that ends (the simulator at --duration) closes its publisher right after its last records:
+    those still in the worker's queue (up to WORKER_BATCH_S of them) go out before the session closes. Before
+    the fix, close() dropped the publishers first and the worker lost the queued records uncounted (a SIL
+    flight's recording came out ~10 short)."""
+    col = Collector(port_of(router))
+    pub = TelemetryPublisher(4, client_config([router.endpoint]))
+    try:
+        handshake(pub, col, 4)
+        for i in range(300):
+            assert pub.publish("control", {"t_s": i * 0.004})
+        assert pub.publish("mission", {"t_s": 1.2, "event": "landed"})
+        pub.close()  # at once: most of the 300 are still queued
+        assert wait_until(lambda: len(col.records("quadsil/4/control")) == 300)
+        assert [r["t_s"] for r in col.records("quadsil/4/control")] == [i * 0.004 for i in range(300)]
+        assert wait_until(lambda: len(col.records("quadsil/4/mission")) == 1)
+        assert pub.stats()["errors"] == 0
+    finally:
+        pub.close()
+        col.close()
+
+
 def test_each_process_has_its_own_liveliness_token_gone_on_close(router):
     """docs/telemetry.md: `quadsil/<sysid>/alive/<process>`, so one process vanishing shows while the other lives."""
     col = Collector(port_of(router))
