@@ -182,7 +182,8 @@ def _plain(o: Any) -> Any:
 
 def encode_record(record: Mapping[str, Any], tx: tuple[int, int] | None = None) -> str:
     """The JSON text published for `record`: `{"schema": N, "tx_seq": n, "tx_dropped": d, ...record}` (the
-    `tx` fields only when given), compact, strict (NaN and ±inf as null), in `_plain`'s types.
+    `tx` fields only when given, and these three always the publisher's, never a same-named key of the record),
+    compact, strict (NaN and ±inf as null), in `_plain`'s types.
 
     orjson writes it (2 µs for a 53-number control record, and 9 µs for `_plain`'s walk, against 27 µs with
     `json`: this runs on the worker, holding the GIL); an integer beyond
@@ -190,8 +191,11 @@ def encode_record(record: Mapping[str, Any], tx: tuple[int, int] | None = None) 
     spelt the shortest way that reads back the same double (`1e-05` may come as `0.00001`)."""
     if tx is None:
         rec = {"schema": SCHEMA_VERSION, **record}
+        rec["schema"] = SCHEMA_VERSION
     else:
         rec = {"schema": SCHEMA_VERSION, "tx_seq": tx[0], "tx_dropped": tx[1], **record}
+        # the publisher's, whatever the record says: gap tracking reads them (a record's own key would have won)
+        rec["schema"], rec["tx_seq"], rec["tx_dropped"] = SCHEMA_VERSION, tx[0], tx[1]
     plain = _plain(rec)
     try:
         return orjson.dumps(plain).decode()  # orjson writes NaN and ±inf as null

@@ -193,7 +193,8 @@ def _documented(o):
 
 @settings(max_examples=400, deadline=None)
 @given(
-    st.dictionaries(st.text(max_size=6), _records, max_size=6),
+    st.dictionaries(st.one_of(st.text(max_size=6), st.sampled_from(["schema", "tx_seq", "tx_dropped"])), _records,
+                    max_size=6),
     st.none() | st.tuples(st.integers(0, 9), st.integers(0, 9)),
 )
 def test_encode_record_writes_every_record_as_documented(record, tx):
@@ -205,8 +206,9 @@ def test_encode_record_writes_every_record_as_documented(record, tx):
         head.update(tx_seq=tx[0], tx_dropped=tx[1])
     got = encode_record(record, tx)
     out = json.loads(got, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
-    assert out == _documented({**head, **record})
-    assert list(out) == list(_documented({**head, **record}))
+    want = _documented({**head, **record, **head})  # the header first and the publisher's (docs/telemetry.md)
+    assert out == want
+    assert list(out) == list(want)
     if tx is not None:
         assert tx_of(got.encode()) == tx
 
