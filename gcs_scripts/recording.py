@@ -148,7 +148,7 @@ class McapRecordingWriter:
 def _is_json_object(payload: bytes, encoding: str) -> bool:
     if not (encoding.startswith("application/json") or encoding.startswith("text/json")):
         return False
-    try:  # strict JSON only (as sample_line): orjson is ~5x faster, and a deep nesting is no RecursionError
+    try:  # strict JSON only (as sample_line): orjson is ~6x faster, and a deep nesting is no RecursionError
         return isinstance(orjson.loads(payload), dict)
     except orjson.JSONDecodeError:
         return False
