@@ -8,9 +8,9 @@ raise, whether or not a router is there, and must cost the control loop only a f
 - `publish()` only snapshots the record (arrays -> lists, containers copied, ~5 µs) and queues it; a worker
   thread encodes JSON and calls `put`. The worker holds the GIL while it encodes, so whatever it does there
   delays the control loop of its process: it encodes with orjson (a 53-number control record: 12 µs where the
-  standard library's `json` took 27 µs, mostly float formatting) and wakes once per `WORKER_BATCH_S` at most, taking
-  everything queued meanwhile (one hand-over of the GIL per batch, not per record). Queues are bounded: full =
-  drop + count;
+  standard library's `json` took 27 µs, mostly float formatting); the stream worker wakes once per
+  `WORKER_BATCH_S` at most, taking everything queued meanwhile (one hand-over of the GIL per batch, not per
+  record). Queues are bounded: full = drop + count;
 - every topic goes out through Zenoh's `AdvancedPublisher` (`zenoh.ext`): a cache, sequence numbers with a
   heartbeat, publisher detection, `CongestionControl.BLOCK` on the worker (congestion fills our bounded queue,
   counted, instead of Zenoh's, silent), `express=False` (batched; `express=True` lost samples on a 2-core box);
@@ -501,7 +501,8 @@ class TelemetryPublisher:
             for name, fn in self._queryables.items():
                 self._declare_queryable(session, name, fn)
             for name, q in (("streams", self._streams), ("events", self._events)):
-                w = threading.Thread(target=self._work, args=(q,), name=f"zenoh-{name}", daemon=True)
+                pause = WORKER_BATCH_S if name == "streams" else 0.0  # events: low rate, sent at once
+                w = threading.Thread(target=self._work, args=(q, pause), name=f"zenoh-{name}", daemon=True)
                 w.start()
                 self._workers.append(w)
             self._state = "connected"
@@ -558,9 +559,12 @@ class TelemetryPublisher:
         k = key(self.sysid, name)
         self._declared.append(session.declare_queryable(k, _answer(k, fn, lambda e: self._error(name, e))))
 
-    def _work(self, q: queue.SimpleQueue) -> None:
+    def _work(self, q: queue.SimpleQueue, pause_s: float = 0.0) -> None:
         """Worker: encode and put, in order, until close() sends None. It sleeps on the queue for a record,
-        sends it and all that came meanwhile, then pauses WORKER_BATCH_S before it looks again: in lockstep at
+        sends it and all that came meanwhile, then (the stream worker: ``pause_s`` = WORKER_BATCH_S) pauses
+        before it looks again; the reliable topics' worker sends each record at once (2 Hz and events: nothing
+        to gain, and with the pause the router-restart soak lost a whole outage's status records, uncounted,
+        in one of ~9 runs; 0 of 6 without; docs/telemetry.md). In lockstep at
         20x real time a process publishes ~1500 records a wall second, and a wake-up per record (a context
         switch and a hand-over of the GIL in the middle of the control loop's socket calls) cost the loop more
         than the encoding itself (docs/telemetry.md, "Delivery and cost")."""
@@ -580,4 +584,5 @@ class TelemetryPublisher:
                     break
             if item is None:
                 return
-            time.sleep(WORKER_BATCH_S)
+            if pause_s > 0.0:
+                time.sleep(pause_s)
