@@ -60,7 +60,9 @@ HOVER_RAD_S = math.sqrt(MASS_KG * G_M_S2 / (4 * 54.2e-6))  # ω at hover, T = b 
 FLY_TIMEOUT_S = 90.0
 OUTAGE_S = 1.0  # wall seconds without a router in flight B
 RESTARTS = 3  # router restarts in flight B
-B_SIZE_M = 10.0  # flight B's square: legs of 40 s, so that the three restarts fall in the flight
+# flight B's square: legs of 120 s of simulated time, so that the three restarts (~3 s of wall time each) fall in
+# the flight at any pace seen (10 m legs ended after two restarts once the vehicle flew ~9x real time here)
+B_SIZE_M = 30.0
 
 
 # --- processes ---------------------------------------------------------------------------------------------
