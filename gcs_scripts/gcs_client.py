@@ -30,7 +30,9 @@ Protocol choices (the vehicle's side of each is in docs/mavlink.md, section name
 
 from __future__ import annotations
 
+import contextlib
 import math
+import socket
 import struct
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -109,6 +111,9 @@ class MissionRejected(GcsError):
         self.result = result
 
 
+RECV_BUFFER_BYTES = 4 << 20  # the receive buffer asked for (see GcsClient.__init__)
+
+
 class GcsClient:
     """One MAVLink connection to one vehicle; all reception goes through :meth:`recv`.
 
@@ -134,6 +139,14 @@ class GcsClient:
         except OSError as e:  # e.g. the udpin port is taken by another ground station
             raise GcsError(f"cannot open {url}: {e.strerror or e}") from e
         self.conn.mav.robust_parsing = True
+        sock = getattr(self.conn, "port", None)  # the UDP socket of a udpin:/udpout: connection
+        if isinstance(sock, socket.socket) and sock.type == socket.SOCK_DGRAM:
+            # The vehicle streams ~280 messages a simulated second on the API link, ~5000 a wall second at 20x
+            # real time: the default receive buffer (~200 KB, ~70 ms of them) overflows whenever this process
+            # stalls that long (seen in a test process busy with a router restart: 12 position samples lost).
+            # RECV_BUFFER_BYTES holds ~1 s at that rate; the kernel caps it at net.core.rmem_max.
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER_BYTES)
         self.source_system = source_system
         self.source_component = source_component
         self.target_system = target_system or 0

@@ -101,6 +101,19 @@ def ack(msg, result):
                                         target_component=msg.get_srcComponent())
 
 
+def test_the_udp_socket_asks_for_a_receive_buffer_of_about_a_second_of_streams():
+    """The kernel doubles what it is asked (bookkeeping) and caps it at net.core.rmem_max: the buffer is at least
+    min(RECV_BUFFER_BYTES, rmem_max); the default (~200 KB) would hold ~70 ms of the API link at 20x."""
+    from pathlib import Path
+
+    from gcs_scripts.gcs_client import RECV_BUFFER_BYTES
+
+    rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
+    with GcsClient("udpin:127.0.0.1:0") as gcs:
+        got = gcs.conn.port.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    assert got >= min(RECV_BUFFER_BYTES, rmem_max), (got, rmem_max)
+
+
 def test_connect_locks_onto_the_compid1_vehicle_and_records_a_tlog(port, tmp_path):
     tlog = tmp_path / "t.tlog"
     with GcsClient(f"udpin:127.0.0.1:{port}", tlog_path=tlog) as gcs:
