@@ -253,6 +253,7 @@ class TelemetryPublisher:
         self._queryables: dict[str, Callable[[], Any]] = {}
         self._declared: list[Any] = []
         self._links = 0
+        self._links_listed = False  # the link count was last taken from session.info.transports()
         self._counts: dict[str, list[int]] = {}  # topic -> [published, dropped, errors]
         self._last_values: dict[str, Any] = {}  # changed()
         self._held: dict[str, int] = {}  # topic -> records queued in a row while they cannot reach a subscriber
@@ -341,16 +342,19 @@ class TelemetryPublisher:
         missing: a stale link count of 0 explains that, since it skipped the re-read. Only called while records
         are held, every MATCHING_RECHECK-th one. Reliable topics are held by the link alone."""
         linked = bool(self._links)
-        if not linked:
+        if not linked or self._links_listed:
             session = self._session
             try:
                 n_links = len(session.info.transports()) if session is not None else 0
             except Exception:  # noqa: BLE001 - closing: the session is gone; keep holding
                 n_links = 0
-            if n_links:
-                linked = True
-                with self._lock:  # the events' count missed one: start it again from what is
-                    self._links = max(self._links, n_links)
+            with self._lock:
+                if n_links or self._links_listed:
+                    # the events' count missed one: start it again from what is. A count taken from the list is
+                    # read again at the next recheck: a list read just after a router died may still show its
+                    # transport, and no later event would correct that count (stats() said "connected")
+                    self._links, self._links_listed = n_links, n_links > 0
+            linked = n_links > 0
         if not linked:
             return False
         if topic in RELIABLE_TOPICS:

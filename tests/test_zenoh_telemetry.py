@@ -606,6 +606,29 @@ def test_a_stale_link_count_is_reread_while_records_are_held(router):
     assert pub._links >= 1  # counted again from the transports
 
 
+def test_a_link_count_taken_from_the_transport_list_is_read_again():
+    """The count adopted from session.info.transports() (above) can be a dying transport's, listed just after its
+    DELETE event: the next recheck reads the list again, so the count falls back to 0 (a CI run's stats() said
+    "connected" right after the router was killed). Without a router: a stand-in session lists no transport."""
+    class _Info:
+        def transports(self):
+            return []
+
+    class _Session:
+        info = _Info()
+
+    pub = TelemetryPublisher(12, client_config([endpoint(free_local_port())], open_timeout_ms=0))
+    try:
+        with pub._lock:
+            pub._session, pub._links, pub._links_listed = _Session(), 1, True  # taken from the list, now stale
+        assert pub._recheck_flowing("state") is False
+        assert pub._links == 0 and not pub._links_listed
+    finally:
+        with pub._lock:
+            pub._session = None
+        pub.close()
+
+
 def test_a_stale_matching_status_is_reread_while_records_are_held(router):
     """A listener's last word can go stale (once, in CI, False for 40 s after a router restart while every
     record arrived: 20 counted as dropped, none missing). While records are held the publisher re-reads the
