@@ -142,9 +142,10 @@ class GcsClient:
         sock = getattr(self.conn, "port", None)  # the UDP socket of a udpin:/udpout: connection
         if isinstance(sock, socket.socket) and sock.type == socket.SOCK_DGRAM:
             # The vehicle streams ~280 messages a simulated second on the API link, ~5000 a wall second at 20x
-            # real time: the default receive buffer (~200 KB, ~70 ms of them) overflows whenever this process
+            # real time: the default receive buffer (212 992 bytes: 256 small datagrams, ~46 ms of them, measured
+            # on the development VM) overflows whenever this process
             # stalls that long (seen in a test process busy with a router restart: 12 position samples lost).
-            # RECV_BUFFER_BYTES holds ~1 s at that rate; the kernel caps it at net.core.rmem_max.
+            # RECV_BUFFER_BYTES held 10 082 of them (~1.8 s at that rate); the kernel caps it at net.core.rmem_max.
             with contextlib.suppress(OSError):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER_BYTES)
         self.source_system = source_system

@@ -74,8 +74,9 @@ EVENT_QUEUE_SIZE = RELIABLE_HOLD  # reliable records queued before the session h
 STREAM_CACHE = STREAM_HOLD = 2048
 # While stream records are held, every this-many-th one re-reads Zenoh's matching status (1 s at 50 Hz).
 MATCHING_RECHECK = 50
-# The worker's pause between two batches (wall clock): the latency it adds to a record, at most; the records a
-# process publishes meanwhile (~15 at 20x real time) go out in one go.
+# The stream worker's pause between two batches (wall clock): the latency it adds to a record, at most; the
+# records a process publishes meanwhile (at 10x real time ~10 of the simulator's, ~5 of the autopilot's) go out
+# in one go.
 WORKER_BATCH_S = 0.01
 HEARTBEAT_S = 0.5  # the AdvancedPublisher's heartbeat: a subscriber notices a lost last record within this
 
@@ -568,10 +569,10 @@ class TelemetryPublisher:
         sends it and all that came meanwhile, then (the stream worker: ``pause_s`` = WORKER_BATCH_S) pauses
         before it looks again; the reliable topics' worker sends each record at once (2 Hz and events: nothing
         to gain, and with the pause the router-restart soak lost a whole outage's status records, uncounted,
-        in one of ~9 runs; 0 of 6 without; docs/telemetry.md). In lockstep at
-        20x real time a process publishes ~1500 records a wall second, and a wake-up per record (a context
-        switch and a hand-over of the GIL in the middle of the control loop's socket calls) cost the loop more
-        than the encoding itself (docs/telemetry.md, "Delivery and cost")."""
+        in one of ~9 runs; 0 of 6 without; docs/telemetry.md). In lockstep at 10x real time the pair publishes
+        ~1500 records a wall second (the simulator 1000), and a wake-up per record (a context switch and a
+        hand-over of the GIL in the middle of the control loop's socket calls) cost the loop more than the
+        encoding itself (docs/telemetry.md, "Delivery and cost")."""
         while True:
             item = q.get()
             while item is not None:

@@ -103,7 +103,7 @@ def ack(msg, result):
 
 def test_the_udp_socket_asks_for_a_receive_buffer_of_about_a_second_of_streams():
     """The kernel doubles what it is asked (bookkeeping) and caps it at net.core.rmem_max: the buffer is at least
-    min(RECV_BUFFER_BYTES, rmem_max); the default (~200 KB) would hold ~70 ms of the API link at 20x."""
+    min(RECV_BUFFER_BYTES, rmem_max); the default held 256 small datagrams here, ~46 ms of the API link at 20x."""
     from pathlib import Path
 
     from gcs_scripts.gcs_client import RECV_BUFFER_BYTES
