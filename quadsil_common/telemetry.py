@@ -190,14 +190,10 @@ def encode_record(record: Mapping[str, Any], tx: tuple[int, int] | None = None) 
     `json`: this runs on the worker, holding the GIL); an integer beyond
     64 bits, which orjson refuses, sends the record through `json` instead (the same value). Floats are
     spelt the shortest way that reads back the same double (`1e-05` may come as `0.00001`)."""
-    if tx is None:
-        rec = {"schema": SCHEMA_VERSION, **record}
-        rec["schema"] = SCHEMA_VERSION
-    else:
-        rec = {"schema": SCHEMA_VERSION, "tx_seq": tx[0], "tx_dropped": tx[1], **record}
-        # the publisher's, whatever the record says: gap tracking reads them (a record's own key would have won)
-        rec["schema"], rec["tx_seq"], rec["tx_dropped"] = SCHEMA_VERSION, tx[0], tx[1]
-    plain = _plain(rec)
+    head = {"schema": SCHEMA_VERSION}
+    if tx is not None:
+        head.update(tx_seq=tx[0], tx_dropped=tx[1])
+    plain = _plain({**head, **record, **head})  # the header first, and the publisher's: gap tracking reads it
     try:
         return orjson.dumps(plain).decode()  # orjson writes NaN and ±inf as null
     except TypeError:  # an integer beyond 64 bits
