@@ -73,6 +73,9 @@ CONTROLLERS = {kind: i for i, kind in enumerate(KINDS)}  # kind -> its CTRL_TYPE
 CONTROLLER_NAMES = {v: k for k, v in CONTROLLERS.items()}
 CASES = {"case1": "horizontal square (quadsil's Eq. 55)", "case2": "vertical square (the paper's Eq. 56)"}
 TELEMETRY_HZ = 25.0  # LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE(_TARGET): a multiple of 4 ms
+# The types the flight record and the watch read (besides the client's own, gcs_client.ALWAYS_DECODED)
+WATCHED = frozenset({"LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "ATTITUDE", "ATTITUDE_TARGET", "SYS_STATUS",
+                     "MISSION_ITEM_REACHED", "MISSION_CURRENT", "HOME_POSITION"})
 PROGRESS_EVERY_S = 10.0  # vehicle time between progress lines
 READY_TIMEOUT_S = 30.0
 DISARM_WAIT_S = 5.0  # wall seconds after touchdown before the script disarms itself
@@ -360,7 +363,9 @@ def fly(
         gcs.command(M.MAV_CMD_MISSION_START, 0, len(items) - 1)
         say("mission started (MISSION_START)")
 
-        # 6. watch it fly, until it has landed and is disarmed
+        # 6. watch it fly, until it has landed and is disarmed (decoding only what the record and the watch
+        # read: the .tlog still gets every message)
+        gcs.decode = WATCHED
         _watch(gcs, record, items, timeout_s - (time.monotonic() - wall0), say)
         messages = gcs.received
 

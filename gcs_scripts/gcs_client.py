@@ -24,14 +24,22 @@ Protocol choices (the vehicle's side of each is in docs/mavlink.md, section name
 - Mission upload [Mission protocol, Upload]: :mod:`gcs_scripts.mission_upload`.
 - Every message received is appended to the ``.tlog`` (pymavlink's format: 8-byte big-endian µs wall time +
   the raw packet; ``mavutil.mavlink_connection(path)`` reads it back).
+- :attr:`GcsClient.decode`: the message types :meth:`recv` decodes and returns (with :data:`ALWAYS_DECODED`,
+  and a :meth:`wait_for`'s ``types`` while it waits); None (the default) decodes every one. Over UDP the others
+  are only located and CRC-checked (:mod:`quadsil_common.mavframes`): counted in ``received`` and written to
+  the .tlog byte for byte, as decoded ones are. A script that reads 10 of the ~25 streamed types spends a
+  fraction of the time pymavlink's parser would (numbers in :data:`ALWAYS_DECODED`'s comment).
 - The vehicle is *lost* when no HEARTBEAT from the target arrived for ``lost_after_s`` (wall clock):
   :class:`VehicleLost` is raised from :meth:`recv`, so every wait in a script ends with a reason.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
+import importlib
 import math
+import select
 import socket
 import struct
 import time
@@ -39,6 +47,9 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 from quadsil_common.mav import mavlink, mavutil
+from quadsil_common.mavframes import crc_extras
+from quadsil_common.mavframes import frames as mav_frames
+from quadsil_common.udp import RECV_BYTES, decode_datagram
 
 M = mavlink
 GCS_SYSTEM_ID = 255
@@ -48,6 +59,10 @@ REAL32 = M.MAV_PARAM_TYPE_REAL32
 NOT_VEHICLES = frozenset(
     {M.MAV_TYPE_GCS, M.MAV_TYPE_GIMBAL, M.MAV_TYPE_ADSB, M.MAV_TYPE_ONBOARD_CONTROLLER}
 )
+
+# What the client's own bookkeeping reads (target, lost vehicle, landed state, STATUSTEXT, command answers): decoded
+# whatever GcsClient.decode says.
+ALWAYS_DECODED = frozenset({"HEARTBEAT", "STATUSTEXT", "COMMAND_ACK", "EXTENDED_SYS_STATE"})
 
 # PX4 custom modes (main, sub): docs/mavlink.md, "PX4 custom modes"
 PX4_MODES = {
@@ -165,8 +180,16 @@ class GcsClient:
         self.landed_state = M.MAV_LANDED_STATE_UNDEFINED
         self.statustexts: list[tuple[int, str]] = []
         self.latest: dict[str, object] = {}  # last message of each type from the target
-        self.received = 0
+        self.received = 0  # valid messages received, decoded or not
+        self.bad_packets = 0  # frames pymavlink refused (UDP: counted per datagram, as the vehicle does)
         self._last_gcs_heartbeat = 0.0
+        # UDP: one datagram at a time from the socket, its frames located without decoding (module doc)
+        self._udp = isinstance(self.conn, mavutil.mavudp)
+        self._dialect = importlib.import_module(type(self.conn.mav).__module__)  # mavutil's ('all'), not ours
+        self._extras = crc_extras(self._dialect)
+        self._ready: collections.deque = collections.deque()  # decoded, not yet returned by recv()
+        self._decode: frozenset[str] | None = None
+        self._decode_ids: frozenset[int] | None = None
 
     # --- life cycle -------------------------------------------------------------------------------------
 
@@ -214,25 +237,126 @@ class GcsClient:
             self._last_gcs_heartbeat = now
             self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE)
 
+    @property
+    def decode(self) -> frozenset[str] | None:
+        """The message types :meth:`recv` decodes and returns besides :data:`ALWAYS_DECODED`; None: all."""
+        return self._decode
+
+    @decode.setter
+    def decode(self, types: Iterable[str] | None) -> None:
+        if types is None:
+            self._decode = self._decode_ids = None
+            return
+        names = frozenset(types) | ALWAYS_DECODED
+        known = self._dialect.mavlink_map
+        ids = {msgid for msgid, cls in known.items() if cls.msgname in names}
+        unknown = names - {known[i].msgname for i in ids}
+        if unknown:
+            raise ValueError(f"unknown message type(s): {', '.join(sorted(unknown))}")
+        self._decode, self._decode_ids = names, frozenset(ids)
+        # what was decoded before and is no longer wanted is dropped, as if it had come now
+        self._ready = collections.deque(m for m in self._ready if m.get_type() in names)
+
+    @contextlib.contextmanager
+    def decoding(self, types: Iterable[str] | None):
+        """:attr:`decode` widened by ``types`` (None: every type) for the ``with`` block."""
+        before = self._decode
+        if before is not None:
+            self.decode = None if types is None else before | frozenset(types)
+        try:
+            yield self
+        finally:
+            if before is not None:
+                self.decode = before
+
     def recv(self, timeout_s: float = 0.1):
-        """The next message (any sender) within ``timeout_s``, or None. Raises :class:`VehicleLost`."""
+        """The next message (any sender; of the :attr:`decode` types) within ``timeout_s``, or None. Raises
+        :class:`VehicleLost`."""
         now = time.monotonic()
         self._send_gcs_heartbeat(now)
         if self.connected and now - self.last_heartbeat_wall > self.lost_after_s:
             raise VehicleLost(
                 f"vehicle lost: no HEARTBEAT from system {self.target_system} for {self.lost_after_s:g} s"
             )
-        msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
-        if msg is None or msg.get_type() == "BAD_DATA":
+        msg = self._next_udp(timeout_s) if self._udp else self._next_stream(timeout_s)
+        if msg is None:
             return None
-        self.received += 1
-        if self._tlog is not None:
-            usec = int(time.time() * 1.0e6) & ~3
-            self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
         self._track(msg)
         for listener in self.listeners:
             listener(msg)
         return msg
+
+    def _log(self, raw) -> None:
+        self.received += 1
+        if self._tlog is not None:
+            usec = int(time.time() * 1.0e6) & ~3
+            self._tlog.write(struct.pack(">Q", usec) + raw)
+
+    def _next_stream(self, timeout_s: float):
+        """pymavlink's receive loop (TCP, serial, files): every message decoded, those not wanted not returned."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            msg = self.conn.recv_match(blocking=True, timeout=max(deadline - time.monotonic(), 0.0))
+            if msg is None:
+                return None
+            if msg.get_type() == "BAD_DATA":
+                continue
+            self._log(msg.get_msgbuf())
+            if self._decode is None or msg.get_type() in self._decode:
+                return msg
+
+    def _next_udp(self, timeout_s: float):
+        """The next wanted message from the UDP socket, reading one datagram at a time (no frame spans two)."""
+        ready = self._ready
+        if ready:
+            return ready.popleft()
+        conn, sock = self.conn, self.conn.port
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                data, addr = sock.recvfrom(RECV_BYTES)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    return None
+                select.select([sock], [], [], remaining)
+                continue
+            # what pymavlink's mavudp.recv() keeps: whom a udpin connection answers
+            if conn.udp_server:
+                conn.clients.add(addr)
+                conn.clients_last_alive[addr] = time.time()
+            elif conn.broadcast:
+                conn.last_address = addr
+            self._datagram(data)
+            if ready:
+                return ready.popleft()
+            if time.monotonic() >= deadline:
+                return None
+
+    def _datagram(self, data: bytes) -> None:
+        """Log every valid message of one datagram; queue the wanted ones, decoded."""
+        frames = mav_frames(data, self._extras)
+        wanted = self._decode_ids
+        if frames is None:  # not a clean sequence of valid frames: pymavlink parses it, and counts what is bad
+            msgs, bad = decode_datagram(self.conn.mav, data)
+            self.bad_packets += bad
+            for m in msgs:
+                self._log(m.get_msgbuf())
+                if wanted is None or m.get_msgId() in wanted:
+                    self.conn.post_message(m)
+                    self._ready.append(m)
+            return
+        for start, end, msgid in frames:
+            raw = data[start:end]
+            self._log(raw)
+            if wanted is None or msgid in wanted:
+                try:
+                    m = self.conn.mav.decode(bytearray(raw))
+                except Exception:  # noqa: BLE001 - e.g. a signature pymavlink refuses: a bad frame, never a crash
+                    self.bad_packets += 1
+                    continue
+                self.conn.post_message(m)
+                self._ready.append(m)
 
     def _track(self, msg) -> None:
         mtype = msg.get_type()
@@ -257,17 +381,18 @@ class GcsClient:
         """The first message (from the target) with ``predicate(msg)`` true; GcsTimeout naming ``what``."""
         wanted = set(types) if types is not None else None
         deadline = time.monotonic() + timeout_s
-        while True:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise GcsTimeout(f"timeout after {timeout_s:g} s waiting for {what}")
-            msg = self.recv(min(remaining, 0.2))
-            if msg is None or msg.get_srcSystem() != self.target_system:
-                continue
-            if wanted is not None and msg.get_type() not in wanted:
-                continue
-            if predicate(msg):
-                return msg
+        with self.decoding(wanted):
+            while True:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise GcsTimeout(f"timeout after {timeout_s:g} s waiting for {what}")
+                msg = self.recv(min(remaining, 0.2))
+                if msg is None or msg.get_srcSystem() != self.target_system:
+                    continue
+                if wanted is not None and msg.get_type() not in wanted:
+                    continue
+                if predicate(msg):
+                    return msg
 
     def connect(self, timeout_s: float = 30.0):
         """Wait for the first compid-1 vehicle HEARTBEAT (of ``target_system`` if set); returns it."""

@@ -48,7 +48,7 @@ def decode_datagram(parser: mavlink.MAVLink, data: bytes) -> tuple[list, int]:
     except Exception:  # noqa: BLE001 - pymavlink raises many kinds on hostile input; count, never crash
         reset_parser(parser)
         return [], 1
-    good = [m for m in msgs if not isinstance(m, mavlink.MAVLink_bad_data)]
+    good = [m for m in msgs if m.get_type() != "BAD_DATA"]  # by name: any dialect's parser (mavutil's is 'all')
     bad = len(msgs) - len(good) + (1 if parser.buf_len() else 0)  # + a truncated frame at the end
     return good, bad
 

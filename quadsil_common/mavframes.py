@@ -1,0 +1,66 @@
+"""A datagram's MAVLink frames located and CRC-checked without decoding them.
+
+A ground-station script that reads a few message types of the ~280 a simulated second a vehicle streams spends
+most of its time in pymavlink decoding messages it never looks at (~80 µs a message on the development VM,
+parse + decode + bookkeeping, measured in a GCS-script flight). :func:`frames` finds the frames of one UDP
+datagram, checks each frame's CRC-16/MCRF4XX with its message's ``crc_extra`` and reports where each lies and
+its message id (~2 µs a frame), so that the caller decodes only the types it wants and keeps the others' bytes
+as they came (a .tlog).
+
+It accepts only a datagram that is exactly a sequence of whole, valid frames — MAVLink 2 (signed or not) or
+MAVLink 1 — of messages the dialect knows; anything else (garbage, a bad CRC, a truncated frame, an unknown
+message id, an incompatibility flag other than signing) returns None and the caller parses that datagram with
+pymavlink, so bad input is counted exactly as pymavlink counts it. The CRC is fastcrc's (a pymavlink
+dependency, its own ``x25crc``): no JIT, so a script's first datagram costs no compilation or cache load.
+"""
+
+from __future__ import annotations
+
+from fastcrc.crc16 import mcrf4xx
+
+from quadsil_common.mav import mavlink
+
+
+def crc_extras(dialect=mavlink) -> dict[int, bytes]:
+    """Each message id's ``crc_extra`` byte in ``dialect`` (a pymavlink dialect module: the decoder's)."""
+    return {msgid: bytes([cls.crc_extra]) for msgid, cls in dialect.mavlink_map.items()}
+
+
+_EXTRA = crc_extras()
+_V2, _V1 = 0xFD, 0xFE
+_SIGNED = 0x01  # MAVLINK_IFLAG_SIGNED: a 13-byte signature block follows the CRC
+_SIGNATURE_LEN = 13
+
+
+def frames(data: bytes, extras: dict[int, bytes] = _EXTRA) -> list[tuple[int, int, int]] | None:
+    """(start, end, message id) of each frame of ``data`` (the signature block within its span), or None
+    where pymavlink must parse the datagram (module doc). ``extras``: :func:`crc_extras` of the decoder's
+    dialect (by default the project's, :mod:`quadsil_common.mav`)."""
+    out = []
+    i, n = 0, len(data)
+    while i < n:
+        magic = data[i]
+        if magic == _V2:  # magic len incompat compat seq sys comp id[3] payload crc[2] (signature[13])
+            if n - i < 12:
+                return None
+            incompat = data[i + 2]
+            if incompat & ~_SIGNED:
+                return None
+            crc_end = i + 12 + data[i + 1]
+            end = crc_end + (_SIGNATURE_LEN if incompat & _SIGNED else 0)
+            msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        elif magic == _V1:  # magic len seq sys comp id payload crc[2]
+            if n - i < 8:
+                return None
+            crc_end = end = i + 8 + data[i + 1]
+            msgid = data[i + 5]
+        else:
+            return None
+        if end > n:
+            return None
+        extra = extras.get(msgid)
+        if extra is None or mcrf4xx(data[i + 1 : crc_end - 2] + extra) != data[crc_end - 2] | (data[crc_end - 1] << 8):
+            return None
+        out.append((i, end, msgid))
+        i = end
+    return out
