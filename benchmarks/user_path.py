@@ -4,13 +4,16 @@
   pymavlink script: upload, arm, mission, landing, disarm, writing its .tlog — against a vehicle at ``--speed 0``
   whose Zenoh telemetry is recorded by a :class:`gcs_scripts.telemetry.Recorder` through a router, as
   ``make demo`` does. Simulated seconds (first to last ``time_boot_ms`` the script heard) per wall second of
-  :func:`fly`. ``_mavlink_only``: the same flight without router, recorder and Zenoh telemetry.
+  :func:`fly`; the median of ``--repeat`` flights (default 3, with the slowest and fastest), the other figures
+  from that median flight. ``_mavlink_only``: the same without router, recorder and Zenoh telemetry.
 - ``startup_s``: from spawning both processes to the HIL lockstep (numba caches warm: ``make bench`` warms them).
 - ``rss_autopilot_mb`` / ``rss_simulator_mb``: each process's peak resident set (VmHWM) at the end of the flight.
 """
 
 from __future__ import annotations
 
+import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -64,13 +67,28 @@ def flight(zenoh: bool) -> dict:
                 "messages": result.messages, "samples": samples}
 
 
-def main() -> None:
+REPEAT = 3  # flights of each kind; the median is printed (single runs on the 2-core VM spread by up to ±25 %)
+
+
+def _median_run(zenoh: bool, repeat: int) -> tuple[dict, list[float]]:
+    """The flight with the median real-time factor of ``repeat``, and every run's factor."""
+    runs = sorted((flight(zenoh) for _ in range(repeat)), key=lambda r: r["sim_s"] / r["wall_s"])
+    return runs[len(runs) // 2], [r["sim_s"] / r["wall_s"] for r in runs]
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=REPEAT, help="flights of each kind (median printed)")
+    repeat = max(1, ap.parse_args(argv if argv is not None else []).repeat)
     try:
-        full = flight(zenoh=True)
+        full, factors = _median_run(True, repeat)
     except (VehicleError, GcsError) as e:
         print(f"# gcs_flight_realtime_factor: not measured ({e})")
         return
     print(f"gcs_flight_realtime_factor: {full['sim_s'] / full['wall_s']:.2f} x")
+    print(f"gcs_flight_realtime_factor_runs: {len(factors)} count")
+    print(f"gcs_flight_realtime_factor_min: {min(factors):.2f} x")
+    print(f"gcs_flight_realtime_factor_max: {max(factors):.2f} x")
     print(f"gcs_flight_wall: {full['wall_s']:.1f} s")
     print(f"gcs_flight_simulated: {full['sim_s']:.1f} s")
     print(f"gcs_flight_mavlink_messages: {full['messages']} count")
@@ -78,13 +96,16 @@ def main() -> None:
     print(f"startup_s: {full['startup_s']:.2f} s")
     print(f"rss_autopilot_mb: {full['rss']['autopilot']:.1f} MB")
     print(f"rss_simulator_mb: {full['rss']['simulator']:.1f} MB")
+    sys.stdout.flush()
     try:
-        bare = flight(zenoh=False)
+        bare, factors = _median_run(False, repeat)
     except (VehicleError, GcsError) as e:  # a loaded machine: say so instead of a traceback
         print(f"# gcs_flight_realtime_factor_mavlink_only: not measured ({e})")
         return
     print(f"gcs_flight_realtime_factor_mavlink_only: {bare['sim_s'] / bare['wall_s']:.2f} x")
+    print(f"gcs_flight_realtime_factor_mavlink_only_min: {min(factors):.2f} x")
+    print(f"gcs_flight_realtime_factor_mavlink_only_max: {max(factors):.2f} x")
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])
