@@ -103,12 +103,15 @@ class FlightRecord:
     power: list = field(default_factory=list)  # (t_ms, W) from SYS_STATUS
     reached: dict = field(default_factory=dict)  # seq -> t_ms of its (first) MISSION_ITEM_REACHED
     last_ms: int = 0
+    # the vehicle's latest time_boot_ms as the client saw it (GcsClient.last_boot_ms: also from messages it did not
+    # decode), else the messages' own
+    clock: Callable[[], int | None] | None = None
 
     def on_message(self, msg) -> None:
         if msg.get_srcSystem() != self.sysid:
             return
         mtype = msg.get_type()
-        t_ms = getattr(msg, "time_boot_ms", None)
+        t_ms = self.clock() if self.clock is not None else getattr(msg, "time_boot_ms", None)
         if t_ms is not None:
             self.last_ms = int(t_ms)
         if mtype == "LOCAL_POSITION_NED":
@@ -310,7 +313,7 @@ def fly(
             f"{enum_name('MAV_TYPE', hb.type)}, mode {gcs.mode_name}, {'armed' if gcs.armed else 'disarmed'}")
         if gcs.armed:
             raise FlightError("the vehicle is armed: land and disarm it before starting a mission")
-        record = FlightRecord(sysid)
+        record = FlightRecord(sysid, clock=lambda: gcs.last_boot_ms)
         gcs.listeners.append(record.on_message)
 
         # 2. wait until it is ready to arm

@@ -47,7 +47,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 from quadsil_common.mav import mavlink, mavutil
-from quadsil_common.mavframes import crc_extras
+from quadsil_common.mavframes import crc_extras, field_offsets, payload_u32, source_system
 from quadsil_common.mavframes import frames as mav_frames
 from quadsil_common.udp import RECV_BYTES, decode_datagram
 
@@ -187,6 +187,7 @@ class GcsClient:
         self._udp = isinstance(self.conn, mavutil.mavudp)
         self._dialect = importlib.import_module(type(self.conn.mav).__module__)  # mavutil's ('all'), not ours
         self._extras = crc_extras(self._dialect)
+        self._boot_ms_at = field_offsets("time_boot_ms", self._dialect)  # read from frames left undecoded too
         self._ready: collections.deque = collections.deque()  # decoded, not yet returned by recv()
         self._decode: frozenset[str] | None = None
         self._decode_ids: frozenset[int] | None = None
@@ -279,12 +280,18 @@ class GcsClient:
                 f"vehicle lost: no HEARTBEAT from system {self.target_system} for {self.lost_after_s:g} s"
             )
         msg = self._next_udp(timeout_s) if self._udp else self._next_stream(timeout_s)
-        if msg is None:
-            return None
+        if msg is not None:
+            self._deliver(msg)
+        return msg
+
+    def _deliver(self, msg) -> None:
+        """The client's bookkeeping, then the listeners, for a message recv() returns."""
         self._track(msg)
         for listener in self.listeners:
             listener(msg)
-        return msg
+        later = getattr(msg, "_quadsil_boot_ms_after", None)  # of undecoded frames that followed it in its datagram
+        if later is not None:
+            self.last_boot_ms = later
 
     def _log(self, raw) -> None:
         self.received += 1
@@ -345,6 +352,10 @@ class GcsClient:
                 if wanted is None or m.get_msgId() in wanted:
                     self.conn.post_message(m)
                     self._ready.append(m)
+                elif self.target_system and m.get_srcSystem() == self.target_system:
+                    t = getattr(m, "time_boot_ms", None)
+                    if t is not None:
+                        self._passed(int(t))
             return
         for start, end, msgid in frames:
             raw = data[start:end]
@@ -357,6 +368,18 @@ class GcsClient:
                     continue
                 self.conn.post_message(m)
                 self._ready.append(m)
+                continue
+            offset = self._boot_ms_at.get(msgid)
+            if offset is not None and self.target_system and source_system(data, start) == self.target_system:
+                self._passed(payload_u32(data, start, offset))
+
+    def _passed(self, boot_ms: int) -> None:
+        """An undecoded message of the target carried ``boot_ms``: the vehicle's clock as if it had been decoded
+        (:meth:`_track`), in order: after the messages of its datagram still queued."""
+        if self._ready:
+            self._ready[-1]._quadsil_boot_ms_after = boot_ms
+        else:
+            self.last_boot_ms = boot_ms
 
     def _track(self, msg) -> None:
         mtype = msg.get_type()

@@ -16,6 +16,9 @@ dependency, its own ``x25crc``): no JIT, so a script's first datagram costs no c
 
 from __future__ import annotations
 
+import re
+import struct
+
 from fastcrc.crc16 import mcrf4xx
 
 from quadsil_common.mav import mavlink
@@ -27,6 +30,36 @@ def crc_extras(dialect=mavlink) -> dict[int, bytes]:
 
 
 _EXTRA = crc_extras()
+
+
+def field_offsets(field: str, dialect=mavlink) -> dict[int, int]:
+    """Message id → byte offset of ``field`` in the payload (wire order), for each message of ``dialect`` that has
+    it: pymavlink's struct format holds one item per field in wire order (``4f`` an array, ``50s`` a string)."""
+    out = {}
+    for msgid, cls in dialect.mavlink_map.items():
+        if field not in cls.ordered_fieldnames:
+            continue
+        fmt = cls.unpacker.format
+        items = re.findall(r"(\d*)([a-zA-Z])", fmt.decode() if isinstance(fmt, bytes) else fmt)
+        if len(items) != len(cls.ordered_fieldnames):  # pragma: no cover - a layout this reading does not know
+            continue
+        k = cls.ordered_fieldnames.index(field)
+        out[msgid] = sum(struct.calcsize("<" + n + t) for n, t in items[:k])
+    return out
+
+
+def payload_u32(data: bytes, start: int, offset: int) -> int:
+    """The uint32 at ``offset`` in the payload of the frame at ``start`` (MAVLink 2 or 1): bytes that MAVLink 2
+    truncation cut from the payload's end read as zeros, as pymavlink restores them."""
+    head = 10 if data[start] == _V2 else 6
+    p = start + head + offset
+    avail = min(max(data[start + 1] - offset, 0), 4)
+    return int.from_bytes(data[p : p + avail], "little")
+
+
+def source_system(data: bytes, start: int) -> int:
+    """The sender's system id of the frame at ``start``."""
+    return data[start + (5 if data[start] == _V2 else 3)]
 _V2, _V1 = 0xFD, 0xFE
 _SIGNED = 0x01  # MAVLINK_IFLAG_SIGNED: a 13-byte signature block follows the CRC
 _SIGNATURE_LEN = 13

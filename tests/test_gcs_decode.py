@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from gcs_scripts.gcs_client import ALWAYS_DECODED, GcsClient, load_tlog
 from quadsil_common.mav import mavutil
-from quadsil_common.mavframes import crc_extras, frames
+from quadsil_common.mavframes import crc_extras, field_offsets, frames, payload_u32, source_system
 from quadsil_common.udp import decode_datagram
 
 M = mavutil.mavlink  # the dialect pymavlink's connections (so GcsClient) decode with: 'all'
@@ -184,3 +184,72 @@ def test_over_udp_recv_returns_the_wanted_types_wait_for_widens_and_the_tlog_has
             msg = gcs.wait_for(lambda m: True, 5.0, "PARAM_VALUE", types=("PARAM_VALUE",))
             assert msg.param_id == "CTRL_TYPE" and gcs.decode == {"ATTITUDE"} | ALWAYS_DECODED
     assert [bytes(m.get_msgbuf()) for m in load_tlog(tlog)] == sent + [sent[5]]
+
+
+# --- the vehicle's clock from frames left undecoded -------------------------------------------------------------
+
+BOOT_MS_AT = field_offsets("time_boot_ms", M)
+TIMED = sorted(BOOT_MS_AT)
+
+
+@settings(max_examples=300, **SETTINGS)
+@given(st.sampled_from(TIMED), st.binary(max_size=80), st.sampled_from((1, 2)))
+def test_time_boot_ms_read_in_place_is_what_pymavlink_decodes(msgid, payload, version):
+    """Any payload length (MAVLink 2 truncation: missing bytes are zeros), v1 where the id fits a byte."""
+    if version == 1 and msgid > 255:
+        version = 2
+    data = frame(version, msgid, payload, 0, None)
+    (msg,), bad = pymavlink_parse(data)
+    assert bad == 0
+    assert payload_u32(data, 0, BOOT_MS_AT[msgid]) == msg.time_boot_ms
+    assert source_system(data, 0) == msg.get_srcSystem() == 1
+
+
+def test_field_offsets_know_the_streams_a_flight_reads():
+    for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ATTITUDE_QUATERNION", "SYSTEM_TIME"):
+        assert getattr(M, f"MAVLINK_MSG_ID_{name}") in BOOT_MS_AT, name
+    assert M.MAVLINK_MSG_ID_VFR_HUD not in BOOT_MS_AT  # no time_boot_ms field
+    assert BOOT_MS_AT[M.MAVLINK_MSG_ID_SYSTEM_TIME] == 8  # after time_unix_usec (uint64): wire order by size
+
+
+@settings(max_examples=150, **SETTINGS)
+@given(st.lists(st.lists(st.tuples(st.sampled_from(TIMED + [M.MAVLINK_MSG_ID_VFR_HUD]), st.integers(0, 2**32 - 1),
+                                   st.sampled_from((1, 2))), min_size=1, max_size=3), max_size=10),
+       st.sets(st.sampled_from(("ATTITUDE", "LOCAL_POSITION_NED", "VFR_HUD", "MISSION_CURRENT"))))
+def test_a_listener_sees_the_same_vehicle_clock_whatever_is_decoded(datagram_specs, wanted):
+    """Datagrams of 1-3 frames (systems 1 and 2; target 1) carrying time_boot_ms values: at every message the
+    filtered client returns, and at the end, its last_boot_ms is the unfiltered client's at that message."""
+    mav1, mav2 = M.MAVLink(None, 1, 1), M.MAVLink(None, 2, 1)
+    stream = []
+    for spec in datagram_specs:
+        parts = []
+        for msgid, t, sysid in spec:
+            cls = M.mavlink_map[msgid]
+            args = [0] * len(cls.fieldnames)
+            if "time_boot_ms" in cls.fieldnames:
+                args[cls.fieldnames.index("time_boot_ms")] = t
+            for i, name in enumerate(cls.fieldnames):  # arrays and strings: their empty value
+                n = cls.array_lengths[cls.ordered_fieldnames.index(name)]
+                if n and cls.fieldtypes[i] != "char":
+                    args[i] = [0] * n
+                elif cls.fieldtypes[i] == "char":
+                    args[i] = b""
+            parts.append(bytes(cls(*args).pack(mav1 if sysid == 1 else mav2)))
+        stream.append(b"".join(parts))
+
+    def trace(decode):
+        seen = []
+        with GcsClient("udpin:127.0.0.1:0", target_system=1) as gcs:
+            gcs.decode = decode
+            gcs.listeners.append(lambda m: seen.append((bytes(m.get_msgbuf()), gcs.last_boot_ms)))
+            for data in stream:
+                gcs._datagram(data)
+                while gcs._ready:  # what recv() does with each queued message
+                    gcs._deliver(gcs._ready.popleft())
+            return seen, gcs.last_boot_ms
+
+    full, full_end = trace(None)
+    part, part_end = trace(wanted)
+    keep = {bytes(raw) for raw, _ in part}
+    assert part == [(raw, t) for raw, t in full if raw in keep]
+    assert part_end == full_end
