@@ -270,21 +270,29 @@ def test_param_set_echo_bytewise_and_errors(gcs):
         1, 1, b"NAV_DLL_ACT", struct.unpack("<f", struct.pack("<i", 0))[0], M.MAV_PARAM_TYPE_INT32
     )
     assert _param_value(gcs, "NAV_DLL_ACT") is not None
-    # out of range: the unchanged value is echoed, PARAM_ERROR and STATUSTEXT say why
+    # out of range: PARAM_ERROR (to us) and STATUSTEXT say why, before the unchanged value is echoed (MAVSDK re-sends
+    # a set whose echo differs: docs/mavlink.md, "Parameter protocol")
     gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 1000.0, M.MAV_PARAM_TYPE_REAL32)
-    m = _param_value(gcs, "MIS_TAKEOFF_ALT")
-    assert m.param_value == pytest.approx(2.5)
-    err = gcs.wait("PARAM_ERROR", timeout_s=2.0)
+    answers = ("PARAM_ERROR", "PARAM_VALUE", "STATUSTEXT")
+    of_alt = lambda m: "MIS_TAKEOFF_ALT" in (m.text if m.get_type() == "STATUSTEXT" else m.param_id)  # noqa: E731
+    got = {}
+    for _ in range(3):
+        a = gcs.wait(answers, of_alt, 2.0)
+        assert a is not None, f"only {list(got)}"
+        got[a.get_type()] = a
+    assert list(got).index("PARAM_ERROR") < list(got).index("PARAM_VALUE"), list(got)
+    err, m = got["PARAM_ERROR"], got["PARAM_VALUE"]
     assert err.error == M.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE and (
         err.target_system,
         err.target_component,
     ) == (255, 190)
-    assert gcs.wait("STATUSTEXT", lambda s: "MIS_TAKEOFF_ALT" in s.text, 2.0) is not None
-    # wrong type: refused, unchanged value with the declared type
+    assert m.param_value == pytest.approx(2.5)
+    # wrong type: refused (PARAM_ERROR first), unchanged value with the declared type
     gcs.mav.param_set_send(1, 1, b"NAV_DLL_ACT", 2.0, M.MAV_PARAM_TYPE_REAL32)
+    err = gcs.wait(("PARAM_ERROR", "PARAM_VALUE"), lambda e: e.param_id == "NAV_DLL_ACT", 2.0)
+    assert err is not None and err.get_type() == "PARAM_ERROR"
     m = _param_value(gcs, "NAV_DLL_ACT")
     assert m.param_type == M.MAV_PARAM_TYPE_INT32 and struct.pack("<f", m.param_value) == struct.pack("<i", 0)
-    assert gcs.wait("PARAM_ERROR", lambda e: e.param_id == "NAV_DLL_ACT", 2.0) is not None
     # unknown name: PARAM_ERROR, no PARAM_VALUE
     gcs.mav.param_set_send(1, 1, b"NO_SUCH_THING", 1.0, M.MAV_PARAM_TYPE_REAL32)
     err = gcs.wait("PARAM_ERROR", timeout_s=2.0)

@@ -8,9 +8,9 @@
   everything).
 - ``PARAM_SET``: the value is decoded with the *sent* ``param_type`` (INT32 byte-wise, REAL32); the answer is
   always a **broadcast** PARAM_VALUE with the resulting value, index and count — the unchanged value when
-  refused (out of range, wrong type, read-only, refused in flight), then also ``PARAM_ERROR`` to the sender
-  and a STATUSTEXT with the reason. Unknown name ⇒ PARAM_ERROR + STATUSTEXT (no PARAM_VALUE: there is no index
-  to send).
+  refused (out of range, wrong type, read-only, refused in flight), and then, first, ``PARAM_ERROR`` to the
+  sender and a STATUSTEXT with the reason (docs/mavlink.md, "Parameter protocol": why first). Unknown name ⇒
+  PARAM_ERROR + STATUSTEXT (no PARAM_VALUE: there is no index to send).
 - Every internal change (e.g. CTRL_PRESET reloading gains) is broadcast as PARAM_VALUE too.
 """
 
@@ -131,10 +131,14 @@ class ParamService:
         else:
             value = float(msg.param_value)
         res = self.store.set(name, value, ptype)
+        if not res.ok:
+            # Why, before the echo: MAVSDK re-sends a PARAM_SET whose echo differs from what it set (it takes it for
+            # a stale answer), and the re-sent set's PARAM_ERROR could then fail the user's next get of that name
+            # (a CI run: get_param_float after a refused set gave VALUE_OUT_OF_RANGE). PARAM_ERROR first ends
+            # MAVSDK's set at once; QGC and MAVProxy read only the echo.
+            self._error(msg, link, addr, name, self.store.table.index[name], res.error, res.reason)
         self._changed.setdefault(name, None)  # the echo goes out even when nothing changed
         self.flush()
-        if not res.ok:  # after the echo: the value the GCS sees, then why
-            self._error(msg, link, addr, name, self.store.table.index[name], res.error, res.reason)
 
     def flush(self) -> None:
         """Broadcast PARAM_VALUE for every parameter that changed (or was set) since the last flush."""
