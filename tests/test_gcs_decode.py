@@ -141,9 +141,13 @@ def test_a_filtered_client_logs_what_pymavlink_would_and_returns_the_wanted_part
             gcs._datagram(data)
         returned = [(m.get_type(), bytes(m.get_msgbuf())) for m in gcs._ready]
         bad_packets = gcs.bad_packets
+        # the oracle in the client's own dialect: whatever pymavlink's current one is (a test that opened a
+        # connection with dialect="common" changes it for the process)
+        parser = gcs._dialect.MAVLink(None)
+        parser.robust_parsing = True
     expected, bad = [], 0
     for data in stream:
-        msgs, b = pymavlink_parse(data)
+        msgs, b = decode_datagram(parser, data)
         expected += msgs
         bad += b
     assert logged == [bytes(m.get_msgbuf()) for m in expected]
