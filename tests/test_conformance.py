@@ -291,11 +291,12 @@ def test_param_protocol_edge_cases(gcs):
     err = gcs.wait("PARAM_ERROR", lambda m: m.param_index == 9999, 2.0)
     assert err is not None and err.error == M.MAV_PARAM_ERROR_DOES_NOT_EXIST
     assert (err.target_system, err.target_component) == GCS_IDS
-    gcs.mav.param_set_send(1, 1, b"MAV_SYS_ID", wire_param(7, INT32), INT32)  # read-only: old value echoed
+    gcs.mav.param_set_send(1, 1, b"MAV_SYS_ID", wire_param(7, INT32), INT32)  # read-only: PARAM_ERROR, then the old
+    # value echoed (PARAM_ERROR first: docs/mavlink.md, "Parameter protocol")
+    err = gcs.wait(["PARAM_ERROR", "PARAM_VALUE"], lambda m: m.param_id == "MAV_SYS_ID", 2.0)
+    assert err is not None and err.get_type() == "PARAM_ERROR" and err.error == M.MAV_PARAM_ERROR_READ_ONLY
     echo = gcs.wait("PARAM_VALUE", lambda m: m.param_id == "MAV_SYS_ID", 2.0)
     assert echo is not None and param_value(echo) == 1 and echo.param_type == INT32
-    err = gcs.wait("PARAM_ERROR", lambda m: m.param_id == "MAV_SYS_ID", 2.0)
-    assert err is not None and err.error == M.MAV_PARAM_ERROR_READ_ONLY
     gcs.mav.param_request_read_send(1, 1, b"_HASH_CHECK", -1)  # QGC's PX4 cache probe: quietly ignored
     assert gcs.collect(["PARAM_VALUE", "PARAM_ERROR"], 0.3, lambda m: m.param_id == "_HASH_CHECK") == []
     gcs.mav.param_set_send(2, 1, b"MPC_XY_CRUISE", 1.0, REAL32)  # another system's parameter: not ours
