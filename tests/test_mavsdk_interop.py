@@ -72,6 +72,12 @@ class Drone:
         """The vehicle's simulated time, s (ATTITUDE's time_boot_ms as MAVSDK reports it)."""
         return self.tel.attitude_euler().timestamp_us / 1e6
 
+    def yaw_at(self) -> tuple[float, float]:
+        """(yaw deg, simulated time s) of one ATTITUDE sample: read apart, the two can come from different samples,
+        and a rate from them is off by however long the test thread took between the reads."""
+        e = self.tel.attitude_euler()
+        return e.yaw_deg, e.timestamp_us / 1e6
+
     def wait(self, pred, sim_s: float, what: str, wall_s: float = 60.0):
         """Poll ``pred`` until it is truthy; fails saying what once ``sim_s`` simulated seconds have passed
         (or ``wall_s`` of wall time, for a vehicle that stopped)."""
@@ -200,9 +206,11 @@ def test_offboard_examples_fly_as_on_px4(drone):
     yaw_start = d.yaw_deg()
     d.wait(lambda: abs((d.yaw_deg() - yaw_start + 180.0) % 360.0 - 180.0) > 5.0, 5.0, "turning")
     d.hold_for(0.3)
-    yaw0 = d.yaw_deg()
-    dt = d.hold_for(1.5)
-    rate = ((d.yaw_deg() - yaw0 + 180.0) % 360.0 - 180.0) / dt
+    # yaw and time from the same sample at both ends (a CI run under load read them apart: 35.0 deg/s)
+    yaw0, t0 = d.yaw_at()
+    d.hold_for(1.5)
+    yaw1, t1 = d.yaw_at()
+    rate = ((yaw1 - yaw0 + 180.0) % 360.0 - 180.0) / (t1 - t0)
     assert rate == pytest.approx(30.0, abs=5.0)
 
     # global position: 2 m south of home... back over home at 3 m relative altitude
