@@ -27,8 +27,9 @@ Protocol choices (the vehicle's side of each is in docs/mavlink.md, section name
 - :attr:`GcsClient.decode`: the message types :meth:`recv` decodes and returns (with :data:`ALWAYS_DECODED`,
   and a :meth:`wait_for`'s ``types`` while it waits); None (the default) decodes every one. Over UDP the others
   are only located and CRC-checked (:mod:`quadsil_common.mavframes`): counted in ``received`` and written to
-  the .tlog byte for byte, as decoded ones are. A script that reads 10 of the ~25 streamed types spends a
-  fraction of the time pymavlink's parser would (numbers in :data:`ALWAYS_DECODED`'s comment).
+  the .tlog byte for byte, as decoded ones are. ``fly`` decodes ~25 000 of a demo flight's ~54 000 messages:
+  its receive thread went from ~5.7 to ~3.6-4.8 CPU s (pymavlink's path costs ~80 µs a message, a located
+  frame ~1 µs). Over UDP each datagram is parsed on its own (no frame spans two datagrams).
 - The vehicle is *lost* when no HEARTBEAT from the target arrived for ``lost_after_s`` (wall clock):
   :class:`VehicleLost` is raised from :meth:`recv`, so every wait in a script ends with a reason.
 """
@@ -181,11 +182,12 @@ class GcsClient:
         self.statustexts: list[tuple[int, str]] = []
         self.latest: dict[str, object] = {}  # last message of each type from the target
         self.received = 0  # valid messages received, decoded or not
-        self.bad_packets = 0  # frames pymavlink refused (UDP: counted per datagram, as the vehicle does)
+        self.bad_packets = 0  # UDP: frames pymavlink refused (decode_datagram's count, as the vehicle's links)
         self._last_gcs_heartbeat = 0.0
         # UDP: one datagram at a time from the socket, its frames located without decoding (module doc)
         self._udp = isinstance(self.conn, mavutil.mavudp)
-        self._dialect = importlib.import_module(type(self.conn.mav).__module__)  # mavutil's ('all'), not ours
+        # the dialect the connection decodes with: pymavlink's current one (by default 'all'), not quadsil_common.mav's
+        self._dialect = importlib.import_module(type(self.conn.mav).__module__)
         self._extras = crc_extras(self._dialect)
         self._boot_ms_at = field_offsets("time_boot_ms", self._dialect)  # read from frames left undecoded too
         self._ready: collections.deque = collections.deque()  # decoded, not yet returned by recv()
