@@ -24,12 +24,13 @@ Protocol choices (the vehicle's side of each is in docs/mavlink.md, section name
 - Mission upload [Mission protocol, Upload]: :mod:`gcs_scripts.mission_upload`.
 - Every message received is appended to the ``.tlog`` (pymavlink's format: 8-byte big-endian µs wall time +
   the raw packet; ``mavutil.mavlink_connection(path)`` reads it back).
-- :attr:`GcsClient.decode`: the message types :meth:`recv` decodes and returns (with :data:`ALWAYS_DECODED`,
-  and a :meth:`wait_for`'s ``types`` while it waits); None (the default) decodes every one. Over UDP the others
-  are only located and CRC-checked (:mod:`quadsil_common.mavframes`): counted in ``received`` and written to
-  the .tlog byte for byte, as decoded ones are. ``fly`` decodes ~25 000 of a demo flight's ~54 000 messages:
-  its receive thread went from ~5.7 to ~3.6-4.8 CPU s (pymavlink's path costs ~80 µs a message, a located
-  frame ~1 µs). Over UDP each datagram is parsed on its own (no frame spans two datagrams).
+- :attr:`GcsClient.decode`: the message types :meth:`recv` decodes and returns (with :data:`ALWAYS_DECODED`, and a
+  :meth:`wait_for`'s ``types`` while it waits); None (the default) decodes every one. Over UDP the others are only
+  located and CRC-checked (:mod:`quadsil_common.mavframes`): counted in ``received`` and written to the .tlog byte
+  for byte, as decoded ones are. ``fly`` decodes ~25 000 of a demo flight's ~54 000 messages: its main thread went
+  from 4.7-5.7 to 3.6-4.8 CPU s per flight (measured per thread; a located frame costs ~1 µs, pymavlink's parse +
+  decode + bookkeeping most of the ~90 µs a message the script spent before). Over UDP each datagram is parsed on
+  its own (no frame spans two datagrams).
 - The vehicle is *lost* when no HEARTBEAT from the target arrived for ``lost_after_s`` (wall clock):
   :class:`VehicleLost` is raised from :meth:`recv`, so every wait in a script ends with a reason.
 """
@@ -50,7 +51,7 @@ from pathlib import Path
 from quadsil_common.mav import mavlink, mavutil
 from quadsil_common.mavframes import crc_extras, field_offsets, payload_u32, source_system
 from quadsil_common.mavframes import frames as mav_frames
-from quadsil_common.udp import RECV_BYTES, decode_datagram
+from quadsil_common.udp import decode_datagram
 
 M = mavlink
 GCS_SYSTEM_ID = 255
@@ -190,7 +191,8 @@ class GcsClient:
         self._dialect = importlib.import_module(type(self.conn.mav).__module__)
         self._extras = crc_extras(self._dialect)
         self._boot_ms_at = field_offsets("time_boot_ms", self._dialect)  # read from frames left undecoded too
-        self._ready: collections.deque = collections.deque()  # decoded, not yet returned by recv()
+        # decoded, not yet returned by recv(): [message, the clock of undecoded frames that came after it, or None]
+        self._ready: collections.deque = collections.deque()
         self._decode: frozenset[str] | None = None
         self._decode_ids: frozenset[int] | None = None
 
@@ -257,8 +259,15 @@ class GcsClient:
         if unknown:
             raise ValueError(f"unknown message type(s): {', '.join(sorted(unknown))}")
         self._decode, self._decode_ids = names, frozenset(ids)
-        # what was decoded before and is no longer wanted is dropped, as if it had come now
-        self._ready = collections.deque(m for m in self._ready if m.get_type() in names)
+        # what was decoded before and is no longer wanted is dropped as if it had come now: its clock kept
+        queued, self._ready = self._ready, collections.deque()
+        for m, later in queued:
+            if m.get_type() in names:
+                self._ready.append([m, later])
+            else:
+                self._unwanted(m)
+                if later is not None:
+                    self._passed(later)
 
     @contextlib.contextmanager
     def decoding(self, types: Iterable[str] | None):
@@ -281,17 +290,18 @@ class GcsClient:
             raise VehicleLost(
                 f"vehicle lost: no HEARTBEAT from system {self.target_system} for {self.lost_after_s:g} s"
             )
-        msg = self._next_udp(timeout_s) if self._udp else self._next_stream(timeout_s)
-        if msg is not None:
-            self._deliver(msg)
-        return msg
+        entry = self._next_udp(timeout_s) if self._udp else self._next_stream(timeout_s)
+        if entry is None:
+            return None
+        self._deliver(*entry)
+        return entry[0]
 
-    def _deliver(self, msg) -> None:
-        """The client's bookkeeping, then the listeners, for a message recv() returns."""
+    def _deliver(self, msg, later: int | None = None) -> None:
+        """The client's bookkeeping, then the listeners, for a message recv() returns; then ``later``, the clock
+        of undecoded frames that followed it in its datagram."""
         self._track(msg)
         for listener in self.listeners:
             listener(msg)
-        later = getattr(msg, "_quadsil_boot_ms_after", None)  # of undecoded frames that followed it in its datagram
         if later is not None:
             self.last_boot_ms = later
 
@@ -302,7 +312,8 @@ class GcsClient:
             self._tlog.write(struct.pack(">Q", usec) + raw)
 
     def _next_stream(self, timeout_s: float):
-        """pymavlink's receive loop (TCP, serial, files): every message decoded, those not wanted not returned."""
+        """pymavlink's receive loop (TCP, serial, files): every message decoded, those not wanted not returned.
+        A queue entry (see ``_ready``), or None."""
         deadline = time.monotonic() + timeout_s
         while True:
             msg = self.conn.recv_match(blocking=True, timeout=max(deadline - time.monotonic(), 0.0))
@@ -312,30 +323,25 @@ class GcsClient:
                 continue
             self._log(msg.get_msgbuf())
             if self._decode is None or msg.get_type() in self._decode:
-                return msg
+                return [msg, None]
+            self._unwanted(msg)
 
     def _next_udp(self, timeout_s: float):
-        """The next wanted message from the UDP socket, reading one datagram at a time (no frame spans two)."""
+        """The next queue entry of a wanted message (see ``_ready``), or None, reading one datagram at a time
+        (no frame spans two) with pymavlink's own ``mavudp.recv`` (it keeps whom a udpin connection answers)."""
         ready = self._ready
         if ready:
             return ready.popleft()
-        conn, sock = self.conn, self.conn.port
+        conn = self.conn
         deadline = time.monotonic() + timeout_s
         while True:
-            try:
-                data, addr = sock.recvfrom(RECV_BYTES)
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            data = conn.recv()  # b"" (or "") when nothing is waiting, or after ECONNREFUSED
+            if not data:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
                     return None
-                select.select([sock], [], [], remaining)
+                select.select([conn.port], [], [], remaining)
                 continue
-            # what pymavlink's mavudp.recv() keeps: whom a udpin connection answers
-            if conn.udp_server:
-                conn.clients.add(addr)
-                conn.clients_last_alive[addr] = time.time()
-            elif conn.broadcast:
-                conn.last_address = addr
             self._datagram(data)
             if ready:
                 return ready.popleft()
@@ -353,11 +359,9 @@ class GcsClient:
                 self._log(m.get_msgbuf())
                 if wanted is None or m.get_msgId() in wanted:
                     self.conn.post_message(m)
-                    self._ready.append(m)
-                elif self.target_system and m.get_srcSystem() == self.target_system:
-                    t = getattr(m, "time_boot_ms", None)
-                    if t is not None:
-                        self._passed(int(t))
+                    self._ready.append([m, None])
+                else:
+                    self._unwanted(m)
             return
         for start, end, msgid in frames:
             raw = data[start:end]
@@ -369,7 +373,7 @@ class GcsClient:
                     self.bad_packets += 1
                     continue
                 self.conn.post_message(m)
-                self._ready.append(m)
+                self._ready.append([m, None])
                 continue
             offset = self._boot_ms_at.get(msgid)
             if offset is not None and self.target_system and source_system(data, start) == self.target_system:
@@ -379,9 +383,15 @@ class GcsClient:
         """An undecoded message of the target carried ``boot_ms``: the vehicle's clock as if it had been decoded
         (:meth:`_track`), in order: after the messages of its datagram still queued."""
         if self._ready:
-            self._ready[-1]._quadsil_boot_ms_after = boot_ms
+            self._ready[-1][1] = boot_ms
         else:
             self.last_boot_ms = boot_ms
+
+    def _unwanted(self, msg) -> None:
+        """A message pymavlink decoded that recv() will not return: only its clock counts (see :meth:`_passed`)."""
+        t = getattr(msg, "time_boot_ms", None)
+        if t is not None and self.target_system and msg.get_srcSystem() == self.target_system:
+            self._passed(int(t))
 
     def _track(self, msg) -> None:
         mtype = msg.get_type()

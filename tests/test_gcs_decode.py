@@ -139,7 +139,7 @@ def test_a_filtered_client_logs_what_pymavlink_would_and_returns_the_wanted_part
         gcs.decode = wanted
         for data in stream:
             gcs._datagram(data)
-        returned = [(m.get_type(), bytes(m.get_msgbuf())) for m in gcs._ready]
+        returned = [(m.get_type(), bytes(m.get_msgbuf())) for m, _later in gcs._ready]
         bad_packets = gcs.bad_packets
         # the oracle in the client's own dialect: whatever pymavlink's current one is (a test that opened a
         # connection with dialect="common" changes it for the process)
@@ -249,7 +249,7 @@ def test_a_listener_sees_the_same_vehicle_clock_whatever_is_decoded(datagram_spe
             for data in stream:
                 gcs._datagram(data)
                 while gcs._ready:  # what recv() does with each queued message
-                    gcs._deliver(gcs._ready.popleft())
+                    gcs._deliver(*gcs._ready.popleft())
             return seen, gcs.last_boot_ms
 
     full, full_end = trace(None)
@@ -257,3 +257,26 @@ def test_a_listener_sees_the_same_vehicle_clock_whatever_is_decoded(datagram_spe
     keep = {bytes(raw) for raw, _ in part}
     assert part == [(raw, t) for raw, t in full if raw in keep]
     assert part_end == full_end
+
+
+def test_narrowing_decode_keeps_the_clock_of_the_messages_it_drops():
+    """LOCAL_POSITION_NED (t = 100 ms), ATTITUDE (200 ms), GLOBAL_POSITION_INT (300 ms) in one datagram while the
+    first two are decoded (the third's clock rides on ATTITUDE); then decode narrows to LOCAL_POSITION_NED:
+    ATTITUDE is dropped, but once LOCAL_POSITION_NED is delivered the vehicle's clock reads 300 ms, as it would
+    have without the narrowing."""
+    mav = M.MAVLink(None, 1, 1)
+    data = b"".join(bytes(m.pack(mav)) for m in (
+        M.MAVLink_local_position_ned_message(100, 0, 0, 0, 0, 0, 0),
+        M.MAVLink_attitude_message(200, 0, 0, 0, 0, 0, 0),
+        M.MAVLink_global_position_int_message(300, 0, 0, 0, 0, 0, 0, 0, 0),
+    ))
+    with GcsClient("udpin:127.0.0.1:0", target_system=1) as gcs:
+        seen = []
+        gcs.listeners.append(lambda m: seen.append((m.get_type(), gcs.last_boot_ms)))
+        gcs.decode = {"LOCAL_POSITION_NED", "ATTITUDE"}
+        gcs._datagram(data)
+        gcs.decode = {"LOCAL_POSITION_NED"}
+        while gcs._ready:
+            gcs._deliver(*gcs._ready.popleft())
+        assert seen == [("LOCAL_POSITION_NED", 100)]
+        assert gcs.last_boot_ms == 300
