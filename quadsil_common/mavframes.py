@@ -4,8 +4,8 @@ A ground-station script that reads a few message types of the ~280 a simulated s
 most of its time in pymavlink decoding messages it never looks at (a demo flight's script: 4.7-5.7 CPU s of its
 main thread for ~54 000 messages, ~90 µs each, mostly pymavlink's parse, decode and bookkeeping). :func:`frames`
 finds the frames of one UDP datagram, checks each frame's CRC-16/MCRF4XX with its message's ``crc_extra`` and
-reports where each lies and its message id (~1 µs for a one-frame datagram), so that the caller decodes only the types it wants and
-keeps the others' bytes as they came (a .tlog).
+reports where each lies and its message id (~1 µs for a one-frame datagram), so that the caller decodes only the
+types it wants and keeps the others' bytes as they came (a .tlog).
 
 It accepts only a datagram that is exactly a sequence of whole, valid frames — MAVLink 2 (signed or not) or
 MAVLink 1 — of messages the dialect knows; anything else (garbage, a bad CRC, a truncated frame, an unknown
