@@ -21,6 +21,12 @@ from quadsil_common import ports
 from quadsil_common.geo import Origin
 from quadsil_common.signing import load_key_file
 
+# GCS/API datagram batching (autopilot.links): 5 ms of wall time is 50–200 ms of simulated time unpaced, so a
+# datagram carries ~15–60 stream frames instead of one (the demo's ~54 000 datagrams become ~3 000); a paced
+# vehicle sends before it sleeps, so at real time nothing waits.
+BATCH_MS = 5.0
+MAX_BATCH_MS = 100.0
+
 EPILOG = """
 links (all on 127.0.0.1, PX4 SITL style, instance N):
   HIL   sends to the simulator's UDP port 4560+N from an ephemeral port (HEARTBEAT at start and 1 Hz)
@@ -176,6 +182,14 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--bind", default=ports.LOCALHOST, metavar="ADDR",
                     help="IPv4 address the GCS and API links bind (default 127.0.0.1)")
     ap.add_argument(
+        "--mavlink-batch-ms",
+        type=float,
+        default=BATCH_MS,
+        metavar="MS",
+        help=f"GCS/API links: gather the streamed frames into datagrams for up to MS wall milliseconds, as "
+        f"ArduPilot SITL does (0: one frame a datagram, as PX4; default {BATCH_MS:g}, at most {MAX_BATCH_MS:g})",
+    )
+    ap.add_argument(
         "--signing-key",
         default=None,
         metavar="FILE",
@@ -231,7 +245,14 @@ def config_from_args(args: argparse.Namespace) -> Config:
         origin=_origin(args),
         seed=args.seed,
         signing_key=args.signing_key,
+        mavlink_batch_s=_batch_s(args.mavlink_batch_ms),
     )
+
+
+def _batch_s(ms: float) -> float:
+    if not 0.0 <= ms <= MAX_BATCH_MS:  # also NaN
+        raise ValueError(f"--mavlink-batch-ms must be between 0 and {MAX_BATCH_MS:g}, not {ms!r}")
+    return ms / 1e3
 
 
 def main(argv: list[str] | None = None) -> int:

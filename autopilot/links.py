@@ -5,6 +5,15 @@ to its configured remotes (QGC's 14550, MAVSDK's 14540+N) *and* to every peer th
 from the source address of valid MAVLink packets, forgotten after :data:`PEER_TIMEOUT_S` of silence). Replies
 go from the same socket, so clients that learn the vehicle's address keep working (docs/mavlink.md).
 
+Sending (docs/mavlink.md#links-and-peer-addressing): with ``batch_s`` > 0 the frames broadcast to the link's
+destinations (streams, heartbeats, STATUSTEXT) are gathered per destination into datagrams of at most
+:data:`DATAGRAM_MAX` bytes, as ArduPilot SITL sends; a batch goes out when it is full, when its oldest frame is
+``batch_s`` old (:meth:`UdpLink.flush_due`, called by the loop) or when :meth:`UdpLink.flush_batches` is called
+(the loop does before it sleeps). A reply to one peer leaves at once, after what was batched before it. With
+``batch_s`` = 0 (the default here; the autopilot's ``--mavlink-batch-ms 0``) every frame is its own datagram, as
+PX4 sends. Every MAVLink receiver the vehicle serves parses all the frames of a datagram (pymavlink, MAVSDK,
+QGC, MAVProxy).
+
 Datagrams are parsed one at a time (:func:`quadsil_common.udp.decode_datagram`); a datagram that does not decode
 is counted (:attr:`UdpLink.bad_packets`) and ignored. Socket errors (e.g. ECONNREFUSED from a remote nobody
 listens on yet) are counted and ignored.
@@ -38,6 +47,9 @@ from quadsil_common.ports import LOCALHOST
 from quadsil_common.udp import RECV_BYTES, decode_datagram
 
 PEER_TIMEOUT_S = 15.0  # wall clock
+# Frames batched into one datagram, at most (a MAVLink 2 frame is ≤ 280 bytes): below a 1500-byte Ethernet MTU,
+# so a GCS on another host gets no IP fragments.
+DATAGRAM_MAX = 1400
 MAX_PEERS = 16
 UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT})  # PX4 v1.18 (docs/security.md#signing)
 _SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
@@ -75,8 +87,12 @@ class UdpLink:
     def __init__(
         self, name: str, bind: Addr, remotes: list[Addr], sysid: int, compid: int, clock=time.monotonic,
         signing: S.Signing | None = None, link_id: int = 0, armed: Callable[[], bool] = lambda: False,
+        batch_s: float = 0.0,
     ):
         self.name = name
+        self.batch_s = batch_s
+        self._batch: dict[Addr, list] = {}  # destination -> [frames not sent yet, how many] (batch_s > 0)
+        self.batch_since: float | None = None  # when the oldest frame batched now was queued
         self.sysid, self.compid = sysid, compid
         self.clock = clock
         self.armed = armed
@@ -90,7 +106,8 @@ class UdpLink:
         self.bad_packets = 0
         self.send_errors = 0
         self.rx_packets = 0
-        self.tx_packets = 0
+        self.tx_packets = 0  # datagrams sent
+        self.tx_frames = 0  # MAVLink frames sent (a datagram carries one or, batched, several)
         self.unknown_messages = 0  # frames of message ids we do not know (their CRC cannot be checked)
         self.peers_refused = 0  # new addresses not learned because the table was full
         self.refused = dict.fromkeys(S.VERDICTS[1:], 0)  # signing: frames refused, by reason
@@ -111,6 +128,7 @@ class UdpLink:
         return self.sock.fileno()
 
     def close(self) -> None:
+        self.flush_batches()
         if self.signer is not None:
             self.signer.signing.persist()  # at exit: a restart starts after every timestamp used
         self.sock.close()
@@ -219,13 +237,18 @@ class UdpLink:
         return buf
 
     def send(self, msg, to: Addr | None = None) -> None:
-        """Send to one address, or to every destination of the link (remotes and learned peers)."""
+        """Send to one address (a reply: at once), or to every destination of the link (remotes and learned
+        peers; batched with ``batch_s``)."""
         buf = self.pack(msg)
         if to is not None:
-            self._sendto(buf, to)
+            if self._batch:
+                self._queue(buf, to)
+                self.flush_batches()  # what was batched for ``to`` goes first: the order per destination holds
+            else:
+                self._sendto(buf, to, 1)
             return
         for addr in self.destinations():
-            self._sendto(buf, addr)
+            self._queue(buf, addr)
 
     def send_wire(self, cls, values: tuple) -> None:
         """Send message class ``cls`` from its field values in wire order (arrays flattened) to every
@@ -236,12 +259,46 @@ class UdpLink:
             p = self._packers[cls.id] = FramePacker(cls, self.codec, signer=self.signer)
         buf = p.pack(*values)  # counts codec.seq, as pack() does
         for addr in self.destinations():
-            self._sendto(buf, addr)
+            self._queue(buf, addr)
 
-    def _sendto(self, buf: bytes, addr: Addr) -> None:
+    def _queue(self, buf: bytes, addr: Addr) -> None:
+        """One frame for ``addr``: sent now (``batch_s`` = 0) or added to its batch (a full batch goes first)."""
+        if self.batch_s <= 0.0:
+            self._sendto(buf, addr, 1)
+            return
+        batch = self._batch.get(addr)
+        if batch is None:
+            self._batch[addr] = [bytearray(buf), 1]
+            if self.batch_since is None:
+                self.batch_since = self.clock()
+            return
+        data = batch[0]
+        if len(data) + len(buf) > DATAGRAM_MAX:
+            self._sendto(data, addr, batch[1])
+            data.clear()
+            batch[1] = 0
+        data += buf
+        batch[1] += 1
+
+    def flush_batches(self) -> None:
+        """Send every batch now."""
+        if not self._batch:
+            return
+        batches, self._batch, self.batch_since = self._batch, {}, None
+        for addr, (data, frames) in batches.items():
+            self._sendto(data, addr, frames)
+
+    def flush_due(self, now: float) -> None:
+        """Send the batches when the oldest frame in them has waited ``batch_s`` (``now``: this link's clock)."""
+        since = self.batch_since
+        if since is not None and now - since >= self.batch_s:
+            self.flush_batches()
+
+    def _sendto(self, buf, addr: Addr, frames: int) -> None:
         try:
             self.sock.sendto(buf, addr)
             self.tx_packets += 1
+            self.tx_frames += frames
         except (BlockingIOError, InterruptedError):
             self.send_errors += 1  # socket buffer full: drop (telemetry), the GCS retries commands
         except OSError as e:

@@ -92,6 +92,10 @@ class Config:
     origin: Origin = field(default_factory=Origin)
     seed: int = 0  # the autopilot is deterministic; accepted for symmetry with the simulator
     signing_key: str | None = None  # MAVLink 2 signing key file (docs/security.md#signing); None = unsigned
+    # GCS/API links: frames batched into datagrams for at most this long (wall; autopilot.links). 0 here: one
+    # frame a datagram, for the in-process tests that step a Vehicle by hand; the process's default is
+    # __main__.BATCH_MS.
+    mavlink_batch_s: float = 0.0
 
 
 class Vehicle:
@@ -331,7 +335,8 @@ class Vehicle:
         hil = self.hil
         hil_fd = hil.sock.fileno()
         socks = [hil.sock] + [link.sock for link in self.links]
-        link_fds = [(link, link.sock.fileno()) for link in self.links]
+        links = self.links
+        link_fds = [(link, link.sock.fileno()) for link in links]
         poller = select.poll()  # for polling (see SPIN_S)
         for sock in socks:
             poller.register(sock, select.POLLIN)
@@ -351,6 +356,9 @@ class Vehicle:
                 if queue:  # telemetry still to send: look, do not wait
                     ready = {fd for fd, _ev in poller.poll(0)}
                 else:
+                    if not spin:  # about to sleep: what is batched goes now (paced, nothing waits for it)
+                        for link in links:
+                            link.flush_batches()
                     ready = wait_readable(poller, socks, SPIN_S if spin else 0.0, SELECT_TIMEOUT_S)
             except InterruptedError:
                 continue
@@ -377,7 +385,11 @@ class Vehicle:
             if not gcs_first:
                 self._receive_links(link_fds, ready, t0)  # a datagram arriving meanwhile wakes the next select
             tm.lap(_LINKS)
-            self.service(self.clock())
+            now = self.clock()
+            self.service(now)
+            for link in links:  # unpaced: a batch goes when its oldest frame has waited batch_s (or it is full)
+                if link.batch_since is not None:
+                    link.flush_due(now)
             if self.restart:
                 self._do_restart()
             tm.lap(_SERVICE)
@@ -430,7 +442,10 @@ class Vehicle:
         log(f"stats {json.dumps(stats)}")
 
 
-_LINK_COUNTERS = ("refused", "unknown_messages", "peers_refused", "unsigned_accepted", "setup_signing_refused")
+_LINK_COUNTERS = (
+    "tx_packets", "tx_frames", "refused", "unknown_messages", "peers_refused", "unsigned_accepted",
+    "setup_signing_refused",
+)
 
 
 def detect_failures(v: Vehicle, t_s: float, meas, cmd) -> None:
@@ -471,9 +486,9 @@ def open_links(cfg: Config, sysid: int, compid: int, clock, in_air, armed) -> tu
     gcs_signing = Signing.from_file(key) if key else None
     links = [
         UdpLink("gcs", cfg.gcs_bind, cfg.gcs_remotes, sysid, compid, clock=clock, signing=gcs_signing, link_id=0,
-                armed=armed),
+                armed=armed, batch_s=cfg.mavlink_batch_s),
         UdpLink("api", cfg.api_bind, cfg.api_remotes, sysid, compid, clock=clock, signing=gcs_signing, link_id=1,
-                armed=armed),
+                armed=armed, batch_s=cfg.mavlink_batch_s),
     ]
     return hil, links
 

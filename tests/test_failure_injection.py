@@ -352,12 +352,20 @@ class _FakeHil:
 
 
 class _FakeLink:
+    """UdpLink's sending surface: ``_sendto`` (one datagram of ``frames`` frames) and ``flush_batches``."""
+
     def __init__(self, name):
         self.name = name
         self.out = []
+        self.batched = []  # datagrams a batch holds, sent by flush_batches
 
-    def _sendto(self, buf, addr):
+    def _sendto(self, buf, addr, frames):
         self.out.append(buf)
+
+    def flush_batches(self):
+        for buf in self.batched:
+            self._sendto(buf, None, 2)
+        self.batched.clear()
 
 
 def _injector(**prm):
@@ -424,15 +432,16 @@ def test_injector_battery_drop_and_the_quiet_link():
     assert battery.state.consumed_mah == pytest.approx(1000.0, abs=0.01)  # given back (plus two steps' idle)
     gcs, api = links
     assert inj.handle(M.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL, M.FAILURE_TYPE_OFF, 1).ok
-    gcs._sendto(b"ack", None)  # the ACK still goes out: the link goes quiet at the next tick
+    gcs._sendto(b"ack", None, 1)  # the ACK still goes out: the link goes quiet at the next tick
+    gcs.batched.append(b"batched")  # and what the link had batched before it goes quiet
     inj.tick(0.0)
-    gcs._sendto(b"x", None)
-    api._sendto(b"y", None)
-    assert gcs.out == [b"ack"] and api.out == [b"y"] and inj.dropped() == {"gcs": 1, "api": 0}
+    gcs._sendto(b"x", None, 3)  # a batch of 3 frames dropped: 3 counted
+    api._sendto(b"y", None, 1)
+    assert gcs.out == [b"ack", b"batched"] and api.out == [b"y"] and inj.dropped() == {"gcs": 3, "api": 0}
     assert inj.summary == ["mavlink signal 1 off"]
     assert inj.handle(M.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL, M.FAILURE_TYPE_OK, 0).ok
-    gcs._sendto(b"z", None)
-    assert gcs.out == [b"ack", b"z"] and inj.summary == []
+    gcs._sendto(b"z", None, 1)
+    assert gcs.out == [b"ack", b"batched", b"z"] and inj.summary == []
 
 
 def test_status_record_carries_the_failure_fields():

@@ -79,13 +79,14 @@ class _QuietLink:
         self.dropped = 0
 
     def quiet(self) -> None:
+        self.link.flush_batches()  # what was sent before the fault took effect (its ACK among it) goes out
         self.link._sendto = self._drop
 
     def restore(self) -> None:
         self.link._sendto = self.send
 
-    def _drop(self, buf: bytes, addr) -> None:
-        self.dropped += 1
+    def _drop(self, buf, addr, frames: int) -> None:
+        self.dropped += frames
 
 
 class FailureInjection:
