@@ -203,6 +203,6 @@ def test_vehicle_batches_streams_only_when_asked(vehicle_factory, batch_ms):
         assert set(per_datagram) == {1}
     else:
         # Unpaced, 5 ms of wall time carries many stream frames: the median was 24 a datagram (max 31) in two
-        # runs here; the frames a datagram scale with the real-time factor, so the bound (8) holds on a machine
-        # 3x slower, e.g. under make test-loaded.
-        assert sorted(per_datagram)[len(per_datagram) // 2] >= 8
+        # runs alone, 7 inside the full suite, where the loaded loop sleeps more often and sends before each
+        # sleep. The bound is what tells batching from none (1): at least 2.
+        assert sorted(per_datagram)[len(per_datagram) // 2] >= 2
