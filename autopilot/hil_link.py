@@ -29,7 +29,11 @@ CRC-checked by pymavlink) and of other senders are counted (:attr:`HilLink.forei
 exceptions on the HIL link); refusals are counted in :attr:`HilLink.refused`.
 
 Rotor speeds: the simulator's RAW_RPM (motors 1..4, with each HIL_GPS) land in :attr:`HilLink.rotor_rpm`
-(:attr:`HilLink.rpm_reports` counts complete reports) for the failure detector.
+(:attr:`HilLink.rpm_reports` counts complete reports) for the failure detector. They come in a datagram of their
+own right after the set, which pymavlink decodes (~100 µs for the four frames): a datagram the scanner refuses
+while the step's set is complete is kept and decoded after the answer (:meth:`HilLink.process_later`), so the
+simulator does not wait for it, and the detector always sees a report from the step after the set it came
+with (before, the step of its set or the next, depending on which datagram the loop read first).
 
 Faults: :meth:`HilLink.send_command` forwards a MAV_CMD_INJECT_FAILURE to the simulator as COMMAND_INT; its
 COMMAND_ACKs are collected in :attr:`HilLink.command_acks` (:mod:`autopilot.services.failure_injection`).
@@ -81,6 +85,7 @@ _MSG_HIL_STATE_QUATERNION = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
 _MSG_COMMAND_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
 _MSG_RAW_RPM = mavlink.MAVLINK_MSG_ID_RAW_RPM
 MAX_ACKS = 64  # simulator COMMAND_ACKs kept until the runtime takes them
+MAX_LATER = 64  # datagrams kept for after the answer (beyond it they are decoded at once)
 HIL_FROM_SIMULATOR = (  # what the simulator sends (read by autopilot.hil_wire)
     mavlink.MAVLink_hil_sensor_message,
     mavlink.MAVLink_hil_gps_message,
@@ -179,6 +184,7 @@ class HilLink:
         self.rotor_rpm = [0.0] * 4  # RAW_RPM of motors 1..4 (the simulator's rotor speeds, 10 Hz)
         self.rpm_reports = 0  # complete reports (index 3 received)
         self._current_s = -1e9  # wall time of the newest HIL_SENSOR that was not from the past
+        self._later: list[bytes] = []  # datagrams kept for after the answer (see receive)
         self._pending_in_air_restart = False
 
     def fileno(self) -> int:
@@ -274,6 +280,8 @@ class HilLink:
     def receive(self, max_datagrams: int = 512) -> None:
         """Drain the socket; resend cached answers at once; remember the newest pending HIL_SENSOR."""
         more = self._poller.poll
+        if self._later and not (self.pending is not None and self.pending_usec in self.odometry):
+            self.process_later()  # the answer went out (the runtime did not take them): in arrival order
         for i in range(max_datagrams):
             # Once a set is complete, look before reading again: a poll costs a third of the failing recvfrom.
             if i and self.pending is not None and self.pending_usec in self.odometry and not more(0):
@@ -291,18 +299,34 @@ class HilLink:
                 if self.signer is None or self._signed(found, data):
                     self._take(found, data)
                 continue
-            msgs, bad = decode_datagram(self.parser, data)  # anything else: pymavlink, and count bad frames
-            self.bad_packets += bad
-            for m in msgs:
-                if type(m) is mavlink.MAVLink_unknown or (m.get_srcSystem(), m.get_srcComponent()) != self.sim_ids:
-                    self.foreign += 1  # unknown ids are not CRC-checked by pymavlink; others are not the simulator
+            if self.pending is not None and self.pending_usec in self.odometry and len(self._later) < MAX_LATER:
+                self._later.append(data)  # the step's set is complete: read after its answer (process_later)
+                continue
+            self._general(data)
+
+    def process_later(self) -> None:
+        """The datagrams :meth:`receive` kept for after the answer (RAW_RPM, COMMAND_ACK: pymavlink decodes
+        them in ~25 µs a frame, which the simulator would otherwise wait for)."""
+        if not self._later:
+            return
+        later, self._later = self._later, []
+        for data in later:
+            self._general(data)
+
+    def _general(self, data: bytes) -> None:
+        """A datagram the scanner refused: pymavlink decodes it, bad frames counted, only the simulator's kept."""
+        msgs, bad = decode_datagram(self.parser, data)
+        self.bad_packets += bad
+        for m in msgs:
+            if type(m) is mavlink.MAVLink_unknown or (m.get_srcSystem(), m.get_srcComponent()) != self.sim_ids:
+                self.foreign += 1  # unknown ids are not CRC-checked by pymavlink; others are not the simulator
+                continue
+            if self.signer is not None:
+                verdict = self.signer.check(m.get_msgbuf())
+                if verdict != S.ACCEPTED:
+                    self.refused[S.VERDICTS[verdict]] += 1
                     continue
-                if self.signer is not None:
-                    verdict = self.signer.check(m.get_msgbuf())
-                    if verdict != S.ACCEPTED:
-                        self.refused[S.VERDICTS[verdict]] += 1
-                        continue
-                self._handle(m)
+            self._handle(m)
 
     def _signed(self, found: int, data: bytes) -> bool:
         """Every frame the scanner found is correctly signed (else the datagram is dropped, the refusal counted)."""

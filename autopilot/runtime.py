@@ -249,6 +249,7 @@ class Vehicle:
         self.hil.armed_for_heartbeat = armed
         self.hil.answer(frame.time_usec, cmd, armed)
         tm.lap(_ANSWER)
+        self.hil.process_later()  # what came after the set (RAW_RPM), decoded while the simulator integrates
         self._frames += 1
         self.gps = self.hil.latest_gps or self.gps  # for telemetry only: decoded after the answer
         self.stream_clock.on_sim(t_s)

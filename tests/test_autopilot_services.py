@@ -182,6 +182,49 @@ def test_hil_answers_only_the_newest_of_queued_sensors():
         sim.sock.close()
 
 
+def _send_rpm(sim, rpm):
+    """The simulator's RAW_RPM datagram (motors 1..4), as simulator.hil_set sends it after the set."""
+    sim.sock.sendto(b"".join(sim.codec.raw_rpm_encode(i, r).pack(sim.codec) for i, r in enumerate(rpm)), sim.peer)
+
+
+def test_hil_rpm_after_a_complete_set_is_read_after_the_answer():
+    """A datagram the scanner refuses (RAW_RPM) that comes after the step's complete set is kept and decoded after
+    the answer, so the simulator never waits for pymavlink; the detector then always sees it from the next step."""
+    sim = FakeSim()
+    link = HilLink(sim.sock.getsockname(), 1, 1)
+    try:
+        link.heartbeat_due()
+        sim.recv()
+        sim.send_set(4000)
+        _send_rpm(sim, [5000.0, 5100.0, 5200.0, 5300.0])
+        time.sleep(0.05)  # both datagrams are waiting: the receive reads them in one go
+        frame = _poll(link)
+        assert frame.time_usec == 4000
+        assert link.rpm_reports == 0 and link.rotor_rpm == [0.0] * 4  # kept, not decoded before the step
+        link.answer(4000, [0.0] * 4, armed=False)
+        sim.recv()
+        link.process_later()
+        assert link.rpm_reports == 1 and link.rotor_rpm == [5000.0, 5100.0, 5200.0, 5300.0]
+        # Not taken after the answer (a caller that does not know process_later): the next receive decodes them
+        # first, before any newer set.
+        sim.send_set(8000)
+        _send_rpm(sim, [1.0, 2.0, 3.0, 4.0])
+        time.sleep(0.05)
+        assert _poll(link).time_usec == 8000 and link.rpm_reports == 1
+        link.answer(8000, [0.0] * 4, armed=False)
+        sim.recv()
+        link.receive()
+        assert link.rpm_reports == 2 and link.rotor_rpm == [1.0, 2.0, 3.0, 4.0]
+        # Without a complete set pending, such a datagram is decoded at once.
+        _send_rpm(sim, [7.0, 7.0, 7.0, 7.0])
+        time.sleep(0.05)
+        link.receive()
+        assert link.rpm_reports == 3 and link.bad_packets == 0
+    finally:
+        link.close()
+        sim.sock.close()
+
+
 # --- identity -----------------------------------------------------------------------------------------------
 
 
