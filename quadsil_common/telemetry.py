@@ -62,16 +62,20 @@ KEY_PREFIX = "quadsil"
 # Low rate, must not be lost: queued across outages, BLOCK, cached for recovery, off the caller's thread.
 RELIABLE_TOPICS = frozenset({"mission", "status"})
 EVENT_TOPICS = RELIABLE_TOPICS  # the former name
-# Bounds the memory a stalled worker can hold (~2 KB a record): 4096 is ~25 s of one process's streams.
-# Only an unpaced burst (a loop that never waits, so the worker gets the GIL only every 5 ms) fills it.
-STREAM_QUEUE_SIZE = 4096
+# Bounds the memory a stalled worker can hold (~2 KB a record): 8192 is ~50 s of one process's streams.
+# Only an unpaced burst (a loop that never waits, so the worker gets the GIL only every 5 ms) fills it; it is
+# twice STREAM_HOLD, so a burst of a whole hold while the router is away is held, not dropped at the queue.
+STREAM_QUEUE_SIZE = 8192
 # The AdvancedPublisher's cache per topic, which holds the records that cannot reach a subscriber until one
 # recovers them; it keeps the newest, so each held record beyond it pushes an older held one out (counted as
-# dropped then). Reliable: 2 Hz status, 256 s of simulated time. Streams: 41 s of simulated time at 50 Hz, an
-# outage of ~2 s at 20x real time (~1-2 KB a record: ~4 MB for the control topic).
+# dropped then). Reliable: 2 Hz status, 256 s of simulated time. Streams: 82 s of simulated time at 50 Hz,
+# ~8 s of wall time at 10x real time (~1-2 KB a record: ~8 MB for the control topic while held). What counts is
+# the outage plus Zenoh's reconnection in wall time: in CI a router restart's telemetry once came back 3.4 s
+# after the new router's spawn (another, under load, 5.7 s); at ~10x the 2048 held before (4.1 s) lost 189
+# control records to the cache's end.
 RELIABLE_CACHE = RELIABLE_HOLD = 512
 EVENT_QUEUE_SIZE = RELIABLE_HOLD  # reliable records queued before the session has opened
-STREAM_CACHE = STREAM_HOLD = 2048
+STREAM_CACHE = STREAM_HOLD = 4096
 # While stream records are held, every this-many-th one re-reads Zenoh's matching status (1 s at 50 Hz).
 MATCHING_RECHECK = 50
 # The stream worker's pause between two batches (wall clock): the latency it adds to a record, at most; the
