@@ -21,9 +21,9 @@ from quadsil_common import ports
 from quadsil_common.geo import Origin
 from quadsil_common.signing import load_key_file
 
-# GCS/API datagram batching (autopilot.links): 5 ms of wall time is 50–200 ms of simulated time unpaced, so a
-# datagram carries ~15–60 stream frames instead of one (the demo's ~54 000 datagrams become ~3 000); a paced
-# vehicle sends before it sleeps, so at real time nothing waits.
+# GCS/API datagram batching (autopilot.links): 5 ms of wall time is 50–200 ms of simulated time at 10–40x, so
+# unpaced a datagram carries a median of 24 stream frames instead of one (tests/test_link_batching.py, measured
+# alone); a paced vehicle sends before it sleeps, so at real time nothing waits.
 BATCH_MS = 5.0
 MAX_BATCH_MS = 100.0
 

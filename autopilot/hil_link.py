@@ -30,7 +30,7 @@ exceptions on the HIL link); refusals are counted in :attr:`HilLink.refused`.
 
 Rotor speeds: the simulator's RAW_RPM (motors 1..4, with each HIL_GPS) land in :attr:`HilLink.rotor_rpm`
 (:attr:`HilLink.rpm_reports` counts complete reports) for the failure detector. They come in a datagram of their
-own right after the set, which pymavlink decodes (~100 µs for the four frames): a datagram the scanner refuses
+own right after the set, which pymavlink decodes (~33 µs for the four frames, warm): a datagram the scanner refuses
 while the step's set is complete is kept and decoded after the answer (:meth:`HilLink.process_later`), so the
 simulator does not wait for it, and the detector always sees a report from the step after the set it came
 with (before, the step of its set or the next, depending on which datagram the loop read first).
@@ -280,11 +280,11 @@ class HilLink:
     def receive(self, max_datagrams: int = 512) -> None:
         """Drain the socket; resend cached answers at once; remember the newest pending HIL_SENSOR."""
         more = self._poller.poll
-        if self._later and not (self.pending is not None and self.pending_usec in self.odometry):
+        if self._later and not self._set_complete():
             self.process_later()  # the answer went out (the runtime did not take them): in arrival order
         for i in range(max_datagrams):
             # Once a set is complete, look before reading again: a poll costs a third of the failing recvfrom.
-            if i and self.pending is not None and self.pending_usec in self.odometry and not more(0):
+            if i and self._set_complete() and not more(0):
                 return
             try:
                 data, _addr = self.sock.recvfrom(RECV_BYTES)
@@ -299,14 +299,18 @@ class HilLink:
                 if self.signer is None or self._signed(found, data):
                     self._take(found, data)
                 continue
-            if self.pending is not None and self.pending_usec in self.odometry and len(self._later) < MAX_LATER:
+            if len(self._later) < MAX_LATER and self._set_complete():
                 self._later.append(data)  # the step's set is complete: read after its answer (process_later)
                 continue
             self._general(data)
 
+    def _set_complete(self) -> bool:
+        """A HIL_SENSOR waits for its answer and its ODOMETRY is here: the control step can run."""
+        return self.pending is not None and self.pending_usec in self.odometry
+
     def process_later(self) -> None:
-        """The datagrams :meth:`receive` kept for after the answer (RAW_RPM, COMMAND_ACK: pymavlink decodes
-        them in ~25 µs a frame, which the simulator would otherwise wait for)."""
+        """The datagrams :meth:`receive` kept for after the answer (RAW_RPM, COMMAND_ACK), which pymavlink
+        decodes while the simulator integrates instead of while it waits."""
         if not self._later:
             return
         later, self._later = self._later, []

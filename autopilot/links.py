@@ -9,7 +9,8 @@ Sending (docs/mavlink.md#links-and-peer-addressing): with ``batch_s`` > 0 the fr
 destinations (streams, heartbeats, STATUSTEXT) are gathered per destination into datagrams of at most
 :data:`DATAGRAM_MAX` bytes, as ArduPilot SITL sends; a batch goes out when it is full, when its oldest frame is
 ``batch_s`` old (:meth:`UdpLink.flush_due`, called by the loop) or when :meth:`UdpLink.flush_batches` is called
-(the loop does before it sleeps). A reply to one peer leaves at once, after what was batched before it. With
+(the loop does before it sleeps). A reply to one peer leaves at once, in a datagram of its own, after what was
+batched before it. With
 ``batch_s`` = 0 (the default here; the autopilot's ``--mavlink-batch-ms 0``) every frame is its own datagram, as
 PX4 sends. Every MAVLink receiver the vehicle serves parses all the frames of a datagram (pymavlink, MAVSDK,
 QGC, MAVProxy).
@@ -241,11 +242,8 @@ class UdpLink:
         peers; batched with ``batch_s``)."""
         buf = self.pack(msg)
         if to is not None:
-            if self._batch:
-                self._queue(buf, to)
-                self.flush_batches()  # what was batched for ``to`` goes first: the order per destination holds
-            else:
-                self._sendto(buf, to, 1)
+            self.flush_batches()  # what was batched (for ``to`` too) goes first: the order per destination holds
+            self._sendto(buf, to, 1)
             return
         for addr in self.destinations():
             self._queue(buf, addr)

@@ -69,7 +69,8 @@ STREAM_QUEUE_SIZE = 8192
 # The AdvancedPublisher's cache per topic, which holds the records that cannot reach a subscriber until one
 # recovers them; it keeps the newest, so each held record beyond it pushes an older held one out (counted as
 # dropped then). Reliable: 2 Hz status, 256 s of simulated time. Streams: 82 s of simulated time at 50 Hz,
-# ~8 s of wall time at 10x real time (~1-2 KB a record: ~8 MB for the control topic while held). What counts is
+# ~8 s of wall time at 10x real time (~1-2 KB a record: ~8 MB for the control topic's cache, which keeps the
+# newest records whether held or not: peak RSS +4-5 MB a process in a recorded demo flight). What counts is
 # the outage plus Zenoh's reconnection in wall time: in CI a router restart's telemetry once came back 3.4 s
 # after the new router's spawn (another, under load, 5.7 s); at ~10x the 2048 held before (4.1 s) lost 189
 # control records to the cache's end.

@@ -205,4 +205,4 @@ def test_vehicle_batches_streams_only_when_asked(vehicle_factory, batch_ms):
         # Unpaced, 5 ms of wall time carries many stream frames: the median was 24 a datagram (max 31) in two
         # runs alone, 7 inside the full suite, where the loaded loop sleeps more often and sends before each
         # sleep. The bound is what tells batching from none (1): at least 2.
-        assert sorted(per_datagram)[len(per_datagram) // 2] >= 2
+        assert sorted(per_datagram)[len(per_datagram) // 2] >= 2, per_datagram
