@@ -1,7 +1,9 @@
 """Flight: one control step — mode → setpoint source → Reference → controller → motor command — and its commands.
 
-Socket-free and clock-free (times are passed in): the runtime calls :meth:`Flight.step` once per HIL_SENSOR
-with the simulated time and the measurement from ODOMETRY; the command services call the action methods
+Socket-free and clock-free (times are passed in): the runtime calls :meth:`Flight.command` once per HIL_SENSOR
+with the simulated time and the measurement from ODOMETRY, answers with its motor command, then calls
+:meth:`Flight.finish` (the commander's update and the geofence: they act from the next step on);
+:meth:`Flight.step` is both in one call. The command services call the action methods
 (:meth:`Flight.arm`, :meth:`Flight.takeoff`, :meth:`Flight.set_mode`, ...), which answer with a
 :class:`~autopilot.commander.Decision`.
 
@@ -85,6 +87,7 @@ class Flight:
         self.controller_faults = 0  # control steps whose controller output was refused
         self.fence_guard = FenceGuard(self)
         self._rebase = False  # a failsafe switched modes: the new source starts at the vehicle, not the reference
+        self._valid = False  # the latest command's measurement was valid (for finish)
 
     def _flying(self) -> bool:
         return self.commander.armed and not self.commander.land.landed
@@ -301,12 +304,20 @@ class Flight:
         return False
 
     def step(self, now_s: float, meas: Measurement | None, wall_s: float) -> np.ndarray:
-        """One control period at simulated time ``now_s``: the motor command to send (4 values in 0..1)."""
+        """One control period at simulated time ``now_s``: the motor command to send (4 values in 0..1), then the
+        step's end (:meth:`command` and :meth:`finish`)."""
+        cmd = self.command(now_s, meas, wall_s)
+        self.finish()
+        return cmd
+
+    def command(self, now_s: float, meas: Measurement | None, wall_s: float) -> np.ndarray:
+        """The first part of a control period: the motor command to send now (4 values in 0..1). What it leads
+        to, the commander's update (battery, land detector, auto-disarm, failsafes) and the geofence check, is
+        :meth:`finish`, which the runtime calls after the answer went out: it acts from the next step on."""
         self.now_s = now_s
         c = self.commander
-        valid = self._observe(meas)
+        valid = self._valid = self._observe(meas)
         if self.snap is None:  # nothing known yet
-            c.update(now_s, self.dt_s, _NO_STATE, np.zeros(4))
             self.motor_cmd = np.zeros(4)
             return self.motor_cmd
         prm = self.prm
@@ -371,16 +382,23 @@ class Flight:
         else:
             cmd = np.full(4, self.prm["MOT_SPIN_ARM"])
         self.motor_cmd = cmd
+        return cmd
 
+    def finish(self) -> None:
+        """The end of the control period :meth:`command` began (its time, state and motor command): the
+        commander's update, touchdown, the geofence. A disarm here zeroes the motors from the next answer on."""
+        c, now_s, cmd = self.commander, self.now_s, self.motor_cmd
+        if self.snap is None:
+            c.update(now_s, self.dt_s, _NO_STATE, cmd)
+            return
         was_landed = c.land.landed
         c.update(now_s, self.dt_s, self.snap, cmd)
         if self.active and c.land.landed and not was_landed:
             self.active = False  # touchdown: idle from the next step, auto-disarm follows
-        if valid:
+        if self._valid:
             fence_on = self.fence_guard.enabled()
             if (fence_on or c.geofence.breached) and self.fence_guard.check(now_s, self.snap, fence_on):
                 self._rebase = True
-        return cmd
 
     def _controller_fault(self) -> np.ndarray:
         """A non-finite or out-of-range controller output: keep the last good command, reset the controller on the

@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-PHASES = ("wait", "receive", "control", "answer", "streams", "links", "service")
-WAIT, RECEIVE, CONTROL, ANSWER, STREAMS, LINKS, SERVICE = range(len(PHASES))
+PHASES = ("wait", "receive", "control", "answer", "finish", "streams", "links", "service")
+WAIT, RECEIVE, CONTROL, ANSWER, FINISH, STREAMS, LINKS, SERVICE = range(len(PHASES))
 ARRIVALS = 1 << 16  # ring buffer of control-step arrival times (wall, simulated) for the jitter figures
 now = time.perf_counter
 

@@ -2,8 +2,9 @@
 around the core").
 
 Clock: the control loop runs on ``HIL_SENSOR.time_usec`` (simulated time), never on the wall clock. Each
-HIL_SENSOR (with its ODOMETRY, the state source) gets one :meth:`Flight.step` and exactly one
-HIL_ACTUATOR_CONTROLS with the same time_usec (lockstep flag, armed bit when armed, controls[0..3] = motors);
+HIL_SENSOR (with its ODOMETRY, the state source) gets one :meth:`Flight.command` and exactly one
+HIL_ACTUATOR_CONTROLS with the same time_usec (lockstep flag, armed bit when armed, controls[0..3] = motors),
+then the step's end (:meth:`Flight.finish`, the failure detector) while the simulator integrates;
 a resent HIL_SENSOR that was already answered gets the same answer again without another control step
 (:mod:`autopilot.hil_link`).
 
@@ -13,8 +14,9 @@ that follows simulated time (so rates scale with ``--speed``) and the wall clock
 so HEARTBEAT and SYS_STATUS keep flowing; HEARTBEAT is in addition sent at least once per wall-clock second.
 
 Hot path (one exchange per control period; ~10 000 a wall second at 40× real time): the wait wakes on the
-simulator's datagram, the HIL link decodes it on its fast path, one control step runs and the answer goes out
-*before* anything else — telemetry streams, GCS input and housekeeping then overlap with the simulator's
+simulator's datagram, the HIL link decodes it on its fast path, the control step's command is computed and the
+answer goes out *before* anything else — the step's end (commander, failure detector, geofence), telemetry
+streams, GCS input and housekeeping then overlap with the simulator's
 physics. No stream is dropped: the messages due are built in the step (their content is that step's) and
 queued in the :class:`~autopilot.outbox.Outbox`, sent right after, oldest first, pausing whenever the
 simulator's next set is already there. The :class:`~autopilot.phases.PhaseTimer` keeps per-phase timings and
@@ -64,8 +66,8 @@ SELECT_TIMEOUT_S = 0.005  # the longest sleep between two looks at the wall-cloc
 HOUSEKEEPING_S = 0.005  # wall-clock timers (watchdogs, retransmissions, 1 Hz heartbeat) checked this often
 # (as often as the idle loop wakes: the shortest timer is 0.05 s; every 1 ms it ran at nearly every step)
 _ZERO_CMD = np.zeros(4)
-_RECEIVE, _CONTROL, _ANSWER, _STREAMS, _LINKS, _SERVICE = (
-    phases.RECEIVE, phases.CONTROL, phases.ANSWER, phases.STREAMS, phases.LINKS, phases.SERVICE
+_RECEIVE, _CONTROL, _ANSWER, _FINISH, _STREAMS, _LINKS, _SERVICE = (
+    phases.RECEIVE, phases.CONTROL, phases.ANSWER, phases.FINISH, phases.STREAMS, phases.LINKS, phases.SERVICE
 )
 
 
@@ -233,22 +235,27 @@ class Vehicle:
             self.odometry = odo
             meas = measurement_of_wire(odo[1:])  # Odometry in wire order: time, then p, q, v, body rates
         meas = self.estimator.measurement(t_s, frame.sensor, self.hil, meas, self.flight.commander.armed)
+        flight = self.flight
         try:
-            cmd = self.flight.step(t_s, meas, wall_s)
+            cmd = flight.command(t_s, meas, wall_s)
         except Exception:  # noqa: BLE001 - keep answering the simulator
-            self.errors += 1
-            log(f"control step failed at t={t_s:.3f} s:\n{traceback.format_exc()}")
-            cmd = self.flight.motor_cmd
-        detect_failures(self, t_s, meas, cmd)
-        armed = self.flight.commander.armed
+            self._step_failed(t_s)
+            cmd = flight.motor_cmd
+        armed = flight.commander.armed
         if not armed:
-            # contracts.md: all zero when disarmed -- also on the step that disarms, where the flight
-            # computed its command (e.g. the idle MOT_SPIN_ARM after touchdown) before the commander disarmed.
-            cmd = _ZERO_CMD
+            cmd = _ZERO_CMD  # contracts.md: all zero when disarmed (also after a failed step)
         c1 = tm.lap(_CONTROL)
         self.hil.armed_for_heartbeat = armed
         self.hil.answer(frame.time_usec, cmd, armed)
         tm.lap(_ANSWER)
+        # The rest of the step while the simulator integrates: what it decides (a disarm, a failsafe's mode)
+        # acts from the next step on, as PX4's commander acts on the next control cycle.
+        try:
+            flight.finish()
+        except Exception:  # noqa: BLE001 - keep answering the simulator
+            self._step_failed(t_s)
+        detect_failures(self, t_s, meas, cmd)
+        tm.lap(_FINISH)
         self.hil.process_later()  # what came after the set (RAW_RPM), decoded while the simulator integrates
         self._frames += 1
         self.gps = self.hil.latest_gps or self.gps  # for telemetry only: decoded after the answer
@@ -260,6 +267,10 @@ class Vehicle:
         if tm.first_control_s is None:
             tm.first_control_s = tm.totals[_CONTROL]
         tm.arrival(c1, t_s)
+
+    def _step_failed(self, t_s: float) -> None:
+        self.errors += 1
+        log(f"control step failed at t={t_s:.3f} s:\n{traceback.format_exc()}")
 
     def _run_streams(self) -> None:
         """Queue the messages due now on each link (Outbox.flush sends them, yielding to the simulator)."""

@@ -149,7 +149,7 @@ def exchange_split(sim: dict, ap: dict) -> dict[str, float]:
         "ap_receive_decode": a.get("receive", float("nan")),
         "ap_control": a.get("control", float("nan")),
         "ap_encode_send": a.get("answer", float("nan")),
-        "ap_after_answer": a.get("streams", 0.0) + a.get("service", 0.0) + a.get("links", 0.0),
+        "ap_after_answer": a.get("finish", 0.0) + a.get("streams", 0.0) + a.get("service", 0.0) + a.get("links", 0.0),
         "ap_wait_for_set": a.get("wait", float("nan")),
         "transport": s["wait"] - critical,
     }

@@ -208,9 +208,10 @@ def test_killed_autopilot_is_detected_within_a_second(vehicle_factory):
 # --- in process: disarm step, motor power -------------------------------------------------------------------
 
 
-def test_the_step_that_disarms_sends_all_zero_controls():
-    """Armed on the ground without a takeoff, the commander disarms inside a control step, after the flight
-    computed its idle command: that step's HIL_ACTUATOR_CONTROLS must still be all zero (contracts.md)."""
+def test_a_disarm_in_a_step_zeroes_the_next_answer_and_armed_bit_and_controls_agree():
+    """Armed on the ground without a takeoff, the commander auto-disarms (COM_DISARM_PRFLT) in the end of a control
+    step, after its answer went out: that answer is still armed with the idle command, the next one is disarmed
+    and all zero (contracts.md: the armed bit and the controls always agree; a disarm acts one period later)."""
     from autopilot.hil_link import Odometry, SensorFrame
     from autopilot.runtime import Config, Vehicle
 
@@ -225,11 +226,13 @@ def test_the_step_that_disarms_sends_all_zero_controls():
         odo = tx.odometry_encode(0, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED, 0.0, 0.0, 0.0, [1, 0, 0, 0],
                                  0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [math.nan] * 21, [math.nan] * 21, 0,
                                  M.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+        armed_after = []  # the commander's state after each whole step
         for k in range(150):  # 0.6 s
             odo.time_usec = k * PERIOD_USEC
             if k == 10:
                 assert v.flight.arm(v.sim_time_s, force=True).ok
             v.control_step(SensorFrame(k * PERIOD_USEC, None, Odometry.of_message(odo)), time.monotonic())
+            armed_after.append(v.flight.commander.armed)
         rx = new_codec(1, M.MAV_COMP_ID_AUTOPILOT1)
         answers = []
         while True:
@@ -246,6 +249,10 @@ def test_the_step_that_disarms_sends_all_zero_controls():
     assert any(a.controls[0] > 0 for a in answers), "idle while armed"
     disarm_step = armed.index(False, 10)
     assert disarm_step < 149
+    decided = armed_after.index(False, 10)  # the step whose end disarmed (0.2 s after arming at step 10)
+    assert decided == 10 + round(0.2 / (PERIOD_USEC * 1e-6)), decided
+    assert disarm_step == decided + 1  # its own answer went out armed, the next one is the first disarmed
+    assert answers[decided].controls[:4] == [pytest.approx(v.params.get("MOT_SPIN_ARM"))] * 4
     for a, on in zip(answers, armed, strict=True):
         if not on:
             assert a.controls == [0.0] * 16, (a.time_usec, a.controls)
