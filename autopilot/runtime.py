@@ -59,7 +59,7 @@ from autopilot.state_source import measurement_of_wire
 from quadsil_common.geo import Origin
 from quadsil_common.mav import mavlink as M
 from quadsil_common.signing import Signing
-from quadsil_common.udp import SPIN_S, wait_readable
+from quadsil_common.udp import SpinGate, wait_readable
 
 COMPID = M.MAV_COMP_ID_AUTOPILOT1
 SELECT_TIMEOUT_S = 0.005  # the longest sleep between two looks at the wall-clock timers
@@ -349,7 +349,7 @@ class Vehicle:
         socks = [hil.sock] + [link.sock for link in self.links]
         links = self.links
         link_fds = [(link, link.sock.fileno()) for link in links]
-        poller = select.poll()  # for polling (see SPIN_S)
+        poller = select.poll()  # for polling (quadsil_common.udp.SPIN_S)
         for sock in socks:
             poller.register(sock, select.POLLIN)
         hil_poll = select.poll()
@@ -362,16 +362,16 @@ class Vehicle:
         tm = self.timing
         totals = tm.totals
         tm.split()
-        spin = False  # the previous set came within SPIN_S of the previous answer
+        spin = SpinGate()  # a set came within FAST_S of its answer lately: poll for the next one
         while self.running:
             try:
                 if queue:  # telemetry still to send: look, do not wait
                     ready = {fd for fd, _ev in poller.poll(0)}
                 else:
-                    if not spin:  # about to sleep: what is batched goes now (paced, nothing waits for it)
+                    if not spin.spin_s:  # about to sleep: what is batched goes now (paced, nothing waits for it)
                         for link in links:
                             link.flush_batches()
-                    ready = wait_readable(poller, socks, SPIN_S if spin else 0.0, SELECT_TIMEOUT_S)
+                    ready = wait_readable(poller, socks, spin.spin_s, SELECT_TIMEOUT_S)
             except InterruptedError:
                 continue
             waited = tm.split()
@@ -389,7 +389,7 @@ class Vehicle:
             if frame is not None:
                 self.control_step(frame, t0)
                 totals[phases.WAIT] += waited  # the wait that ended with a control step (not the idle ones)
-                spin = waited < SPIN_S
+                spin.waited(waited)
             tm.split()
             if queue:
                 self.out.flush(hil_waiting)

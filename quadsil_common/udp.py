@@ -15,17 +15,44 @@ import time
 from quadsil_common.mav import mavlink
 
 RECV_BYTES = 65535  # the largest UDP payload: a recvfrom never truncates a datagram
-# While the peer answers within this (wall) time, a waiting loop polls (yielding the CPU to anything runnable)
-# instead of sleeping in the kernel. Measured on the 2-core VM: code that ran after a ~60 µs sleep is ~1.7x
-# slower than the same code after a busy wait (a halted vCPU comes back cold), and a sleeping receiver costs
-# the sender a wake-up; the simulator–autopilot pair ran 9–12x real time sleeping, 21–25x polling. Callers
-# poll only while the answers come that fast (unpaced lockstep): a paced, slow or absent peer costs no CPU.
-# QUADSIL_SPIN_US sets the budget (0: never poll), for machines shared with other work.
-SPIN_S = float(os.environ.get("QUADSIL_SPIN_US", "500")) * 1e-6
+# While the peer answers within FAST_S (wall), a waiting loop polls for up to SPIN_S (yielding the CPU to anything
+# runnable) instead of sleeping in the kernel. Measured on the 2-core VM: code that ran after a ~60 µs sleep is
+# ~1.7x slower than the same code after a busy wait (a halted vCPU comes back cold), and a sleeping receiver costs
+# the sender a wake-up; the simulator–autopilot pair ran 9–12x real time sleeping, 21–25x polling. The budget is
+# longer than FAST_S because a fast peer is now and then preempted for a millisecond or two (a GCS script and a
+# Zenoh router beside the pair on 2 cores): the recorded user flight ran 12.1x with a 500 µs budget, 13.8x with
+# 2 ms (4 interleaved pairs). A paced, slow or absent peer costs no CPU: after SLOW_STREAK waits longer than FAST_S
+# in a row (:class:`SpinGate`) the loop sleeps. QUADSIL_SPIN_US sets the budget (0: never poll), for machines
+# shared with other work.
+SPIN_S = float(os.environ.get("QUADSIL_SPIN_US", "2000")) * 1e-6
+FAST_S = min(500e-6, SPIN_S)
+SLOW_STREAK = 3
 _now = time.perf_counter  # spin deadlines: wall time, whatever clock the caller injects elsewhere
 _yield = getattr(os, "sched_yield", lambda: None)
 
-__all__ = ["RECV_BYTES", "SPIN_S", "decode_datagram", "reset_parser", "wait_readable"]
+__all__ = ["FAST_S", "RECV_BYTES", "SPIN_S", "SpinGate", "decode_datagram", "reset_parser", "wait_readable"]
+
+
+class SpinGate:
+    """Whether the next wait polls (:attr:`spin_s` = :data:`SPIN_S`) or sleeps (0): it polls after a wait
+    shorter than :data:`FAST_S` until :data:`SLOW_STREAK` waits in a row were longer (one slow answer, the peer
+    preempted, is no sign of a paced peer, whose every answer is slow)."""
+
+    __slots__ = ("slow", "spin_s")
+
+    def __init__(self) -> None:
+        self.slow = SLOW_STREAK  # nothing heard yet: sleep
+        self.spin_s = 0.0
+
+    def waited(self, wait_s: float) -> None:
+        """The wait that just ended took ``wait_s`` (wall)."""
+        if wait_s < FAST_S:
+            self.slow = 0
+            self.spin_s = SPIN_S
+        else:
+            self.slow += 1
+            if self.slow >= SLOW_STREAK:
+                self.spin_s = 0.0
 
 
 def reset_parser(parser: mavlink.MAVLink) -> None:

@@ -24,8 +24,9 @@ States of the link:
   kernel reports the autopilot's port closed (the process is gone, not just slow) — "autopilot lost": the
   caller exits or goes back to free-run (``on_lost``).
 
-While the autopilot answers fast (within :data:`quadsil_common.udp.SPIN_S`), the wait for its next answer
-polls instead of sleeping in the kernel (:func:`quadsil_common.udp.wait_readable`).
+While the autopilot answers fast (within :data:`quadsil_common.udp.FAST_S`, once in the last three answers:
+:class:`quadsil_common.udp.SpinGate`), the wait for its next answer polls instead of sleeping in the kernel
+(:func:`quadsil_common.udp.wait_readable`).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from quadsil_common.mav import mavlink
-from quadsil_common.udp import SPIN_S
+from quadsil_common.udp import SpinGate
 from simulator.hil_socket import PORT_CLOSED_LOST_S, HilSocket, motor_cmd_from
 from simulator.hil_stats import USEC_PER_S, HilStats
 from simulator.pacing import DriftMeter, Pacer
@@ -87,7 +88,7 @@ class Lockstep:
         self._zero_cmd = np.zeros(4)
         self._warned_no_lockstep = False
         self._established = False  # lockstep established at least once (the marker line was printed)
-        self._spin_s = 0.0  # poll this long before sleeping on the socket (see SPIN_S)
+        self._spin = SpinGate()  # poll or sleep while waiting for an answer (quadsil_common.udp)
 
     def enter(self, mode: Mode) -> None:
         """Switch to ``mode``: pace at its speed from the current step, its own jitter and drift figures."""
@@ -136,8 +137,7 @@ class Lockstep:
         lost_at = t_first + cfg.lost_timeout_s
         resend_cost_s = 0.0  # resends count as send time, not wait time
         decode_before_s = st.decode_s  # decoding counts as decode time, not wait time
-        spin_s = self._spin_s
-        self._spin_s = 0.0  # unless this answer comes quickly
+        spin_s = self._spin.spin_s
         try:
             while self.stop_reason is None:
                 now = clock()
@@ -174,8 +174,8 @@ class Lockstep:
                         if not self._established:  # --hold-start: the first answer, at t = 0
                             self.enter(Mode.LOCKSTEP)  # pace from now, not from when the hold began
                             self._lockstep_established(t_usec)
-                        elif clock() - t_first < SPIN_S:
-                            self._spin_s = SPIN_S  # a fast autopilot: poll for its next answer too
+                        else:
+                            self._spin.waited(clock() - t_first)  # a fast autopilot: poll for its next answer
                         return motor_cmd_from(m)
                     st.stale += 1
             return None
