@@ -319,6 +319,7 @@ class ParamStore:
         self.guards: list[Callable[[str, float, float], str | None]] = []
         self.listeners: list[Callable[[str, float], None]] = []
         self.apply_first: tuple[str, ...] = ()  # names a file applies before the rest (e.g. CTRL_TYPE)
+        self.generation = 0  # counts the changes: what a reader derived from the values is current while it holds
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
@@ -387,6 +388,7 @@ class ParamStore:
             res = self.validate(name, value, ptype)
         if res.ok and res.value != self.values[name]:
             self.values[name] = res.value
+            self.generation += 1
             for fn in self.listeners:
                 fn(name, res.value)
         return res

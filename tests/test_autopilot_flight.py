@@ -619,3 +619,18 @@ def test_a_failsafe_takeover_from_offboard_holds_where_the_vehicle_is_not_at_the
     hold = s.f.ref.p_ned_m.copy()
     assert abs(hold[0] - at) < 0.17 and abs(hold[1]) < 0.1, f"holds where it was ({at:.2f} m N), not at 20 m: {hold}"
     assert np.abs(p[:, 0] - at).max() < 0.82, "stays near the hold point"
+
+
+def test_the_executor_sees_a_parameter_change_at_the_next_step():
+    """The navigator rebuilds MissionParams only when the store's generation moved (it is asked every step):
+    every real change moves it, a set to the same value or a refused one does not."""
+    s = Sim()
+    nav = s.f.navigator
+    before = nav.mission_params()
+    assert nav.mission_params() is before  # nothing changed: the same object, no rebuild
+    gen = s.store.generation
+    assert s.store.set("MPC_XY_CRUISE", before.cruise_speed_m_s).ok and s.store.generation == gen  # same value
+    assert not s.store.set("NAV_ACC_RAD", -1.0).ok and s.store.generation == gen  # refused: out of range
+    assert s.store.set("MPC_XY_CRUISE", 3.5).ok and s.store.generation == gen + 1
+    after = nav.mission_params()
+    assert after.cruise_speed_m_s == 3.5 and after.acc_radius_m == before.acc_radius_m

@@ -64,6 +64,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from enum import Enum
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -232,11 +233,12 @@ class Leg:
     speed_m_s: float
     t0_s: float
 
-    @property
+    # computed once a leg (a leg is immutable; both are read several times a control step)
+    @cached_property
     def length_m(self) -> float:
         return math.dist(self.start_ned_m, self.end_ned_m)
 
-    @property
+    @cached_property
     def arrival_s(self) -> float:
         length = self.length_m
         return self.t0_s if length < _EPS_M else self.t0_s + length / self.speed_m_s
@@ -640,20 +642,15 @@ def _setpoint(now_s: float, vehicle: VehicleView, state: ExecState) -> Setpoint:
     else:
         p = state.leg.point(now_s)
         v = state.leg.velocity(now_s)
-    descending = state.phase == Phase.LAND
+    phase = state.phase
+    descending = phase is Phase.LAND
     if descending:
         floor_down = max(float(vehicle.home_ned_m[2]), float(vehicle.p_ned_m[2])) + LAND_REF_BELOW_M
         if p[2] > floor_down:
             p = (p[0], p[1], floor_down)
             v = (0.0, 0.0, 0.0)
-    return Setpoint(
-        p_ned_m=np.array(p),
-        psi_rad=state.psi_rad,
-        phase=state.phase,
-        want_landed=state.phase == Phase.LANDED,
-        descending=descending,
-        v_ned_m_s=np.array(v),
-    )
+    # positional: the field order of Setpoint (this runs every control step; keywords cost ~0.6 µs)
+    return Setpoint(np.array(p), state.psi_rad, phase, phase is Phase.LANDED, descending, np.array(v))
 
 
 # --- public API ---------------------------------------------------------------------------------------------

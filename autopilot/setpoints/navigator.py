@@ -48,16 +48,19 @@ class Navigator:
         self.takeoff_alt_rel_m: float | None = None  # NAV_TAKEOFF's altitude above home (None: MIS_TAKEOFF_ALT)
         self._rally_plan = None  # the RALLY plan whose points are in _rally_ne
         self._rally_ne: tuple[tuple[float, float], ...] = ()
-        self._params_key: tuple | None = None  # the parameter values _params was built from
+        self._params_gen = -1  # the ParamStore generation _params was built at
         self._params: ex.MissionParams | None = None
 
     # --- what the executor sees ------------------------------------------------------------------------------
     def mission_params(self) -> ex.MissionParams:
-        """The executor's parameters now (rebuilt only when one of their values changed: asked every step)."""
-        key = tuple(map(self.f.prm.__getitem__, _PARAM_NAMES))
-        if key != self._params_key:
-            self._params_key = key
-            self._params = ex.MissionParams(**{k: float(v) for k, v in zip(_PARAM_FIELDS, key, strict=True)})
+        """The executor's parameters now (rebuilt only after a parameter changed: asked every step)."""
+        gen = self.f.params.generation
+        if gen != self._params_gen:
+            self._params_gen = gen
+            prm = self.f.prm
+            self._params = ex.MissionParams(
+                **{k: float(prm[n]) for k, n in zip(_PARAM_FIELDS, _PARAM_NAMES, strict=True)}
+            )
         return self._params
 
     def view(self) -> ex.VehicleView:
