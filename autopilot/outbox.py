@@ -15,6 +15,7 @@ from __future__ import annotations
 import struct
 import sys
 import time
+import traceback
 from collections import deque
 
 from quadsil_common.mav import mavlink as M
@@ -41,7 +42,8 @@ class Outbox:
         self.refusals_suppressed = 0
         self.queue: deque = deque()  # (link, message or (class, wire values), addr or None = all): not sent yet
         self._stxt_id = 0
-        self.pack_failures: dict[str, int] = {}  # message name -> messages dropped because they did not pack
+        self.pack_failures: dict[str, int] = {}  # message name -> messages dropped: a value out of its field's range
+        self.pack_bugs: dict[str, int] = {}  # message name -> messages dropped: a field of the wrong type (a bug)
 
     def _deliver(self, link, msg, addr) -> None:
         """Pack and send one message; a packing error is counted and reported, never raised."""
@@ -50,13 +52,19 @@ class Outbox:
                 link.send_wire(*msg)
             else:
                 link.send(msg, addr)
-        except (ValueError, OverflowError, TypeError, struct.error) as e:
-            name = msg[0].msgname if type(msg) is tuple else msg.get_type()
-            n = self.pack_failures.get(name, 0)
-            self.pack_failures[name] = n + 1
-            if n == 0:
-                log(f"cannot pack {name}: {e}; dropped (reported once, counted in stats)")
-                self.say(M.MAV_SEVERITY_ERROR, f"{name} not sent: value out of range"[:50])
+        except (ValueError, OverflowError, struct.error) as e:  # a value the field cannot carry
+            self._failed(msg, self.pack_failures, f"{e}", "value out of range")
+        except TypeError:  # a field of the wrong kind (None, a string): a builder's bug, not the vehicle's state
+            self._failed(msg, self.pack_bugs, traceback.format_exc(), "internal error")
+
+    def _failed(self, msg, counts: dict, why: str, short: str) -> None:
+        """Count a message that did not pack; the first of each type is reported on stderr and as STATUSTEXT."""
+        name = msg[0].msgname if type(msg) is tuple else msg.get_type()
+        n = counts.get(name, 0)
+        counts[name] = n + 1
+        if n == 0:
+            log(f"cannot pack {name} ({short}): {why}; dropped (reported once, counted in stats)")
+            self.say(M.MAV_SEVERITY_ERROR, f"{name} not sent: {short}"[:50])
 
     def send(self, msg, link, addr) -> None:
         if self.queue:

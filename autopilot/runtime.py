@@ -448,6 +448,7 @@ class Vehicle:
             bad_packets=self.bad_packets(),
             errors=errors,
             pack_failures=self.out.pack_failures,
+            pack_bugs=self.out.pack_bugs,
             hil={"old_sensors": self.hil.old_sensors, "foreign": self.hil.foreign, "refused": self.hil.refused},
             links={ln.name: {k: getattr(ln, k) for k in _LINK_COUNTERS} for ln in self.links},
         )

@@ -302,4 +302,4 @@ class VehicleHarness:
     def internal_failures(self) -> dict[str, int]:
         v = self.v
         return {"dispatch": v.router.errors, "commands": v.commands.failures, "vehicle": v.errors,
-                "pack": sum(v.out.pack_failures.values())}
+                "pack": sum(v.out.pack_failures.values()), "pack_bugs": sum(v.out.pack_bugs.values())}

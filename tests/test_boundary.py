@@ -95,7 +95,7 @@ class InProcess:
 
     def assert_healthy(self) -> None:
         assert self.v.errors == 0 and self.v.router.errors == 0 and self.v.commands.failures == 0
-        assert self.v.out.pack_failures == {}
+        assert self.v.out.pack_failures == {} and self.v.out.pack_bugs == {}
 
 
 @pytest.fixture
@@ -292,6 +292,27 @@ def test_a_message_that_cannot_be_packed_is_counted_and_reported_once():
         out.flush()
     assert out.pack_failures == {"HOME_POSITION": 3, "ATTITUDE": 3}
     assert link.sent.count("STATUSTEXT") == 2, "one report per message type"
+
+
+class BuggyLink(BrokenLink):
+    def send_wire(self, cls, values):
+        raise TypeError("required argument is not a float")  # what struct says of a None field
+
+
+def test_a_field_of_the_wrong_type_is_reported_as_a_bug_not_as_a_range(capsys):
+    """A TypeError while packing is a builder's bug: counted apart (pack_bugs), its traceback on stderr once, and
+    the STATUSTEXT says "internal error", not "value out of range"; the loop goes on."""
+    link = BuggyLink()
+    out = Outbox([link])
+    texts = []
+    out.say = lambda sev, text, refusal=False: texts.append(text)
+    for _ in range(3):
+        out.queue_telemetry(link, (M.MAVLink_attitude_message, (0,) * 7))
+        out.flush()
+    assert out.pack_bugs == {"ATTITUDE": 3} and out.pack_failures == {}
+    assert texts == ["ATTITUDE not sent: internal error"]
+    err = capsys.readouterr().err
+    assert err.count("Traceback") == 1 and "required argument is not a float" in err
 
 
 def test_a_flood_of_denied_commands_gets_every_ack_but_few_statustexts(ip):

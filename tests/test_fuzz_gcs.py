@@ -29,7 +29,7 @@ def harness():
 
 
 def check_invariants(h: VehicleHarness, sent, replies) -> None:
-    assert h.internal_failures() == {"dispatch": 0, "commands": 0, "vehicle": 0, "pack": 0}
+    assert h.internal_failures() == {"dispatch": 0, "commands": 0, "vehicle": 0, "pack": 0, "pack_bugs": 0}
     assert h.bad_replies == 0, "the vehicle sent a frame pymavlink cannot decode"
     commands = [m for m in sent if m.get_type() in ("COMMAND_LONG", "COMMAND_INT")]
     acks = [m for m in replies if m.get_type() == "COMMAND_ACK"]
@@ -122,6 +122,6 @@ def test_a_hostile_hil_state_never_makes_telemetry_unpackable():
             h.v.control_step(SensorFrame(h.k * 4000, None, Odometry.of_message(odo)), 0.0)
             h.k += 1
             h.v.out.flush()
-        assert h.v.out.pack_failures == {}
+        assert h.v.out.pack_failures == {} and h.v.out.pack_bugs == {}
     finally:
         h.close()
