@@ -99,8 +99,14 @@ def motor_cmd_from(msg) -> np.ndarray:
     """motors 1..4 command 0..1 of a HIL_ACTUATOR_CONTROLS: 0 unless armed; NaN → 0; clipped to [0, 1]."""
     if not msg.mode & _ARMED:
         return np.zeros(4)
-    c = msg.controls
-    return np.array([min(v, 1.0) if v > 0.0 else 0.0 for v in (c[0], c[1], c[2], c[3])])  # NaN > 0 is False
+    c0, c1, c2, c3 = msg.controls[:4]
+    # NaN > 0 is False; unrolled (this runs every lockstep step: 0.9 us against 1.9-3.0 us for a comprehension)
+    return np.array((
+        (c0 if c0 < 1.0 else 1.0) if c0 > 0.0 else 0.0,
+        (c1 if c1 < 1.0 else 1.0) if c1 > 0.0 else 0.0,
+        (c2 if c2 < 1.0 else 1.0) if c2 > 0.0 else 0.0,
+        (c3 if c3 < 1.0 else 1.0) if c3 > 0.0 else 0.0,
+    ))
 
 
 def open_hil_socket(port: int, host: str = LOCALHOST) -> socket.socket:

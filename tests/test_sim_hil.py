@@ -6,6 +6,8 @@ import socket
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from quadsil_common.fastmav import FramePacker
 from quadsil_common.geo import Origin, ned_to_geodetic
@@ -84,6 +86,16 @@ def test_motor_cmd_armed_bit_nan_and_clipping():
     np.testing.assert_array_equal(motor_cmd_from(_actuators(c, 0, [0.5] * 4, mode=0)), np.zeros(4))
     cmd = motor_cmd_from(_actuators(c, 0, [math.nan, 1.5, -0.2, 0.25]))
     np.testing.assert_array_equal(cmd, [0.0, 1.0, 0.0, 0.25])
+
+
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), min_size=4, max_size=4), st.booleans())
+def test_motor_cmd_is_the_clipped_command_for_any_floats(controls, armed):
+    """Oracle: numpy's own clip of the float32 controls, NaN → 0, every value in [0, 1], zero unless armed."""
+    c = new_codec(1, 1)
+    cmd = motor_cmd_from(_actuators(c, 0, controls, mode=mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0))
+    want = np.clip(np.nan_to_num(np.array(controls, dtype=np.float32).astype(np.float64), nan=0.0), 0.0, 1.0)
+    assert cmd.dtype == np.float64 and cmd.shape == (4,)
+    np.testing.assert_array_equal(cmd, want if armed else np.zeros(4))
 
 
 def test_config_errors():
