@@ -72,6 +72,14 @@ class Drone:
         """The vehicle's simulated time, s (ATTITUDE's time_boot_ms as MAVSDK reports it)."""
         return self.tel.attitude_euler().timestamp_us / 1e6
 
+    def t_ned(self) -> tuple[float, np.ndarray]:
+        """(simulated time s, NED position) as near one instant as MAVSDK allows: position and time come from
+        different messages (LOCAL_POSITION_NED carries no time in MAVSDK's PositionVelocityNed), so the time is
+        the mean of the reads just before and after the position's (at 4x a read apart is ~a step)."""
+        t0 = self.t()
+        p = self.ned()
+        return 0.5 * (t0 + self.t()), p
+
     def yaw_at(self) -> tuple[float, float]:
         """(yaw deg, simulated time s) of one ATTITUDE sample: read apart, the two can come from different samples,
         and a rate from them is off by however long the test thread took between the reads."""
@@ -133,6 +141,12 @@ def drone(module_vehicle_factory):
         assert system is not None, f"no autopilot seen by MAVSDK\n{v.ap_stderr()[-2000:]}"
         d = Drone(m, Telemetry(system), Action(system), Offboard(system), Mission(system), Param(system),
                   ManualControl(system), system, v)
+        # MAVSDK's examples wait for health before arming; so does every test here, whichever runs first (a
+        # heartbeat, which first_autopilot waits for, may come before the simulator's first set)
+        deadline = time.monotonic() + 90.0
+        while not d.tel.health_all_ok():
+            assert time.monotonic() < deadline, f"health: {d.tel.health()}\n{v.ap_stderr()[-2000:]}"
+            time.sleep(0.05)
         yield d
     finally:
         m.destroy()
@@ -140,12 +154,8 @@ def drone(module_vehicle_factory):
 
 def test_connects_as_px4_with_all_health_ok_and_parameters(drone):
     assert drone.system.autopilot_type() == Autopilot.PX4
-    # MAVSDK's examples wait for this before arming (SYS_STATUS present & health bits, HOME_POSITION)
-    # (the simulator's lockstep and a first JIT compile take wall time before any state exists)
-    deadline = time.monotonic() + 90.0
-    while not drone.tel.health_all_ok():
-        assert time.monotonic() < deadline, f"health: {drone.tel.health()}"
-        time.sleep(0.05)
+    # the fixture waited for health (SYS_STATUS present & health bits, HOME_POSITION), as MAVSDK's examples do
+    assert drone.tel.health_all_ok(), drone.tel.health()
     assert drone.param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(2.5)
     drone.param.set_param_float("MPC_XY_CRUISE", 1.0)
     assert drone.param.get_param_float("MPC_XY_CRUISE") == pytest.approx(1.0)
@@ -262,11 +272,12 @@ def test_mission_uploads_downloads_and_flies(drone):
 def sticks(d: Drone, x: float, y: float, z: float, r: float, sim_s: float) -> np.ndarray:
     """MANUAL_CONTROL from MAVSDK every 50 ms (wall) for ``sim_s`` simulated seconds (never a pause: 0.5 s of
     wall time without them is manual-control loss); the mean velocity meanwhile."""
-    t0, p0 = d.t(), d.ned()
+    t0, p0 = d.t_ned()
     while d.t() - t0 < sim_s:
         d.manual.set_manual_control_input(x, y, z, r)
         time.sleep(0.05)
-    return (d.ned() - p0) / (d.t() - t0)
+    t1, p1 = d.t_ned()
+    return (p1 - p0) / (t1 - t0)
 
 
 def test_manual_control_flies_position_mode(drone):
