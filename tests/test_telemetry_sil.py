@@ -266,7 +266,11 @@ def test_state_records_follow_the_schema(flight_a):
             out.append("q_wxyz is not a unit quaternion")
         if np.abs(wrap(euler_from_quaternion(r["q_wxyz"])[0] - r["euler_rad"])).max() > 1e-6:
             out.append("euler_rad are not the ZYX angles of q_wxyz")
-        if r["landed"] and np.linalg.norm(r["v_ned_m_s"]) < 1e-3:  # at rest: g, up (0.1: touchdown step)
+        # at rest: g, up (0.1: touchdown step). Held by the ground (a_ned 0), not lifting off: on the first steps
+        # of a climb the vehicle is still on the ground plane with |v| < 1e-3 but accelerating (|f| 10.1, 2 of 11
+        # module runs sampled that instant)
+        held = not np.any(r["a_ned_m_s2"])
+        if r["landed"] and np.linalg.norm(r["v_ned_m_s"]) < 1e-3 and held:
             f = r["specific_force_frd_m_s2"]
             if abs(np.linalg.norm(f) - G_M_S2) > 0.1 or f[2] > -9.0:
                 out.append(f"specific force at rest {f} is not (0, 0, -g) m/s²")
