@@ -87,7 +87,6 @@ class Flight:
         self.controller_faults = 0  # control steps whose controller output was refused
         self.fence_guard = FenceGuard(self)
         self._rebase = False  # a failsafe switched modes: the new source starts at the vehicle, not the reference
-        self._valid = False  # the latest command's measurement was valid (for finish)
 
     def _flying(self) -> bool:
         return self.commander.armed and not self.commander.land.landed
@@ -316,7 +315,7 @@ class Flight:
         :meth:`finish`, which the runtime calls after the answer went out: it acts from the next step on."""
         self.now_s = now_s
         c = self.commander
-        valid = self._valid = self._observe(meas)
+        valid = self._observe(meas)
         if self.snap is None:  # nothing known yet
             self.motor_cmd = np.zeros(4)
             return self.motor_cmd
@@ -395,7 +394,7 @@ class Flight:
         c.update(now_s, self.dt_s, self.snap, cmd)
         if self.active and c.land.landed and not was_landed:
             self.active = False  # touchdown: idle from the next step, auto-disarm follows
-        if self._valid:
+        if self.snap.valid:  # the measurement command() took (its Snapshot says whether it was valid)
             fence_on = self.fence_guard.enabled()
             if (fence_on or c.geofence.breached) and self.fence_guard.check(now_s, self.snap, fence_on):
                 self._rebase = True

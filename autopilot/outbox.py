@@ -53,7 +53,7 @@ class Outbox:
             else:
                 link.send(msg, addr)
         except (ValueError, OverflowError, struct.error) as e:  # a value the field cannot carry
-            self._failed(msg, self.pack_failures, f"{e}", "value out of range")
+            self._failed(msg, self.pack_failures, str(e), "value out of range")
         except TypeError:  # a field of the wrong kind (None, a string): a builder's bug, not the vehicle's state
             self._failed(msg, self.pack_bugs, traceback.format_exc(), "internal error")
 
