@@ -15,6 +15,16 @@ batched before it. With
 PX4 sends. Every MAVLink receiver the vehicle serves parses all the frames of a datagram (pymavlink, MAVSDK,
 QGC, MAVProxy).
 
+Destinations nobody listens on (docs/mavlink.md#links-and-peer-addressing): on Linux the kernel reports a datagram
+refused by its destination (ICMP port unreachable, ``IP_RECVERR``; on loopback before the ``sendto`` returns).
+Such a destination is *closed* (:attr:`UdpLink.closed`): the streams are neither built nor sent for it (the
+scheduler asks :meth:`UdpLink.stream_destinations`), everything else still goes there — HEARTBEAT (1 Hz of
+simulated time and of wall time), STATUSTEXT, events — and the first of those not refused, or a frame from that
+address, opens it again. A GCS that starts listening on QGC's 14550 or MAVSDK's 14540 after the vehicle gets its
+heartbeat and then its streams within one simulated second; before that it heard nothing anyway. At 250 Hz and
+40× real time the onboard streams are ~290 frames a simulated second: most of the vehicle's outbound work when
+nothing listens on 14540.
+
 Datagrams are parsed one at a time (:func:`quadsil_common.udp.decode_datagram`); a datagram that does not decode
 is counted (:attr:`UdpLink.bad_packets`) and ignored. Socket errors (e.g. ECONNREFUSED from a remote nobody
 listens on yet) are counted and ignored.
@@ -45,7 +55,7 @@ from quadsil_common import signing as S
 from quadsil_common.fastmav import FramePacker, pack_message
 from quadsil_common.mav import mavlink, new_codec
 from quadsil_common.ports import LOCALHOST
-from quadsil_common.udp import RECV_BYTES, decode_datagram
+from quadsil_common.udp import RECV_BYTES, decode_datagram, refused_destinations, report_refusals
 
 PEER_TIMEOUT_S = 15.0  # wall clock
 # Frames batched into one datagram, at most (a MAVLink 2 frame is ≤ 280 bytes): below a 1500-byte Ethernet MTU,
@@ -57,6 +67,19 @@ _SETUP_SIGNING = mavlink.MAVLINK_MSG_ID_SETUP_SIGNING
 _UNKNOWN = mavlink.MAVLink_unknown
 
 Addr = tuple[str, int]
+
+
+class _Streams:
+    """The destination of a stream frame: every destination of the link that listens
+    (:meth:`UdpLink.stream_destinations`)."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "STREAM"
+
+
+STREAM = _Streams()
 
 
 def parse_addr(text: str | int, default_host: str = LOCALHOST) -> Addr:
@@ -104,6 +127,10 @@ class UdpLink:
         self.remotes = list(remotes)
         self.peers: dict[Addr, Peer] = {}
         self._destinations: list[Addr] | None = None  # cache of destinations(); None after a peer change
+        self._listening: list[Addr] | None = None  # cache of stream_destinations(); None after a change
+        self.closed: set[Addr] = set()  # destinations whose port the kernel reported closed (nobody listens)
+        self.closed_events = 0  # destinations found closed (each time one was open before)
+        self._told: set[tuple[Addr, bool]] = set()  # (address, closed) transitions already logged
         self.bad_packets = 0
         self.send_errors = 0
         self.rx_packets = 0
@@ -124,6 +151,7 @@ class UdpLink:
             raise OSError(e.errno, f"cannot bind the {name} link on {bind[0]}:{bind[1]}: {e.strerror}") from e
         self.sock.setblocking(False)
         self.local_addr: Addr = self.sock.getsockname()
+        self.reports_refusals = report_refusals(self.sock)  # else (not Linux) every destination counts as open
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -138,13 +166,18 @@ class UdpLink:
     def receive(self, max_datagrams: int = 256) -> list[tuple[object, Addr]]:
         """Every decodable message waiting on the socket, with its source address."""
         out = []
-        for _ in range(max_datagrams):
+        for k in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(RECV_BYTES)
             except BlockingIOError:
+                if k == 0 and self.reports_refusals:
+                    self._refusals()  # woken by an error-queue entry alone: read it, else poll stays ready
                 break
-            except OSError as e:  # ECONNREFUSED etc. from an earlier sendto: not our input
-                if e.errno not in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
+            except ConnectionRefusedError:  # an earlier datagram refused by its destination: not our input
+                self._refusals()
+                continue
+            except OSError as e:  # EHOSTUNREACH etc. from an earlier sendto: not our input
+                if e.errno not in (errno.EHOSTUNREACH, errno.ENETUNREACH):
                     self.send_errors += 1
                 continue
             msgs, bad = decode_datagram(self.parser, data)
@@ -213,14 +246,18 @@ class UdpLink:
                 self.peers_refused += 1  # keep the peers we have: a flood of new ports cannot evict them
                 return
             p = self.peers[addr] = Peer(addr, now)
-            self._destinations = None
+            self._destinations = self._listening = None
+        if addr in self.closed:
+            self._opened(addr)  # it talks: it listens
         p.last_seen_s, p.sysid, p.compid = now, sysid, compid
 
     def expire_peers(self) -> None:
         now = self.clock()
         for addr in [a for a, p in self.peers.items() if now - p.last_seen_s > PEER_TIMEOUT_S]:
             del self.peers[addr]
-            self._destinations = None
+            self._destinations = self._listening = None
+            if addr not in self.remotes:
+                self.closed.discard(addr)
 
     # --- send -----------------------------------------------------------------------------------------------
     def destinations(self) -> list[Addr]:
@@ -232,32 +269,49 @@ class UdpLink:
             d = self._destinations = list(seen)
         return d
 
+    def stream_destinations(self) -> list[Addr]:
+        """The destinations that are not :attr:`closed`: where stream frames go (cached)."""
+        d = self._listening
+        if d is None:
+            d = self._listening = [a for a in self.destinations() if a not in self.closed]
+        return d
+
     def pack(self, msg) -> bytes:
         buf = pack_message(msg, self.codec, self.signer)  # = msg.pack(self.codec), a few µs cheaper
         self.codec.seq = (self.codec.seq + 1) % 256
         return buf
 
-    def send(self, msg, to: Addr | None = None) -> None:
-        """Send to one address (a reply: at once), or to every destination of the link (remotes and learned
-        peers; batched with ``batch_s``)."""
-        buf = self.pack(msg)
-        if to is not None:
+    def send(self, msg, to=None) -> None:
+        """Send to one address (a reply: at once), to every destination of the link (``to`` None: remotes and
+        learned peers) or, a stream frame (``to`` :data:`STREAM`), to those that listen; batched with
+        ``batch_s``."""
+        if to is None:
+            dests = self.destinations()
+        elif to is STREAM:
+            dests = self.stream_destinations()
+        else:
+            buf = self.pack(msg)
             self.flush_batches()  # what was batched (for ``to`` too) goes first: the order per destination holds
             self._sendto(buf, to, 1)
             return
-        for addr in self.destinations():
+        buf = self.pack(msg)
+        for addr in dests:
             self._queue(buf, addr)
 
-    def send_wire(self, cls, values: tuple) -> None:
-        """Send message class ``cls`` from its field values in wire order (arrays flattened) to every
-        destination: packed straight into the frame, the bytes ``cls(...).pack(codec)`` would make (signed when
-        the link is)."""
+    def send_wire(self, cls, values: tuple, to=None) -> None:
+        """Send message class ``cls`` from its field values in wire order (arrays flattened), to ``to`` as
+        :meth:`send`: packed straight into the frame,
+        the bytes ``cls(...).pack(codec)`` would make (signed when the link is)."""
         p = self._packers.get(cls.id)
         if p is None:
             p = self._packers[cls.id] = FramePacker(cls, self.codec, signer=self.signer)
         buf = p.pack(*values)  # counts codec.seq, as pack() does
-        for addr in self.destinations():
-            self._queue(buf, addr)
+        if to is None or to is STREAM:
+            for addr in self.destinations() if to is None else self.stream_destinations():
+                self._queue(buf, addr)
+        else:
+            self.flush_batches()
+            self._sendto(buf, to, 1)
 
     def _queue(self, buf: bytes, addr: Addr) -> None:
         """One frame for ``addr``: sent now (``batch_s`` = 0) or added to its batch (a full batch goes first)."""
@@ -293,8 +347,14 @@ class UdpLink:
             self.flush_batches()
 
     def _sendto(self, buf, addr: Addr, frames: int) -> None:
+        sock = self.sock
         try:
-            self.sock.sendto(buf, addr)
+            try:
+                sock.sendto(buf, addr)
+            except ConnectionRefusedError:
+                # An earlier datagram's refusal, reported on this call, which sent nothing: read it, send again.
+                self._refusals()
+                sock.sendto(buf, addr)
             self.tx_packets += 1
             self.tx_frames += frames
         except (BlockingIOError, InterruptedError):
@@ -303,6 +363,32 @@ class UdpLink:
             self.send_errors += 1
             if e.errno not in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
                 print(f"autopilot: {self.name} link: send to {addr}: {e}", file=sys.stderr)
+        else:
+            if addr in self.closed:  # a frame to a closed destination: refused at once, or it listens now
+                if addr not in self._refusals():
+                    self._opened(addr)
+
+    def _refusals(self) -> list[Addr]:
+        """Read the kernel's refusals: each destination of the link named there is closed (nobody listens)."""
+        refused = refused_destinations(self.sock) or []
+        for addr in refused:
+            if addr not in self.closed and (addr in self.remotes or addr in self.peers):
+                self.closed.add(addr)
+                self.closed_events += 1
+                self._listening = None
+                self._tell(addr, True, "nothing listens there (port unreachable): streams paused, heartbeats go on")
+        return refused
+
+    def _opened(self, addr: Addr) -> None:
+        self.closed.discard(addr)
+        self._listening = None
+        self._tell(addr, False, "listens: streams resumed")
+
+    def _tell(self, addr: Addr, closed: bool, what: str) -> None:
+        """The first time an address closes, and the first time it opens again: a line on stderr."""
+        if (addr, closed) not in self._told:
+            self._told.add((addr, closed))
+            print(f"autopilot: {self.name} link: {addr[0]}:{addr[1]} {what}", file=sys.stderr, flush=True)
 
     def __repr__(self) -> str:
         return f"UdpLink({self.name}, {self.local_addr} -> {self.remotes})"

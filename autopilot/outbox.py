@@ -40,7 +40,8 @@ class Outbox:
         self._refusals: dict[str, float] = {}  # text -> wall time it was last said
         self._budget = (0.0, 0)  # (second it counts, refusals said in it)
         self.refusals_suppressed = 0
-        self.queue: deque = deque()  # (link, message or (class, wire values), addr or None = all): not sent yet
+        # (link, message or (class, wire values), addr, None = all or links.STREAM = all that listen): not sent yet
+        self.queue: deque = deque()
         self._stxt_id = 0
         self.pack_failures: dict[str, int] = {}  # message name -> messages dropped: a value out of its field's range
         self.pack_bugs: dict[str, int] = {}  # message name -> messages dropped: a field of the wrong type (a bug)
@@ -49,7 +50,7 @@ class Outbox:
         """Pack and send one message; a packing error is counted and reported, never raised."""
         try:
             if type(msg) is tuple:
-                link.send_wire(*msg)
+                link.send_wire(*msg, addr)
             else:
                 link.send(msg, addr)
         except (ValueError, OverflowError, struct.error) as e:  # a value the field cannot carry

@@ -450,14 +450,15 @@ class Vehicle:
             pack_failures=self.out.pack_failures,
             pack_bugs=self.out.pack_bugs,
             hil={"old_sensors": self.hil.old_sensors, "foreign": self.hil.foreign, "refused": self.hil.refused},
-            links={ln.name: {k: getattr(ln, k) for k in _LINK_COUNTERS} for ln in self.links},
+            links={ln.name: {**{k: getattr(ln, k) for k in _LINK_COUNTERS},
+                             "closed": sorted(f"{h}:{p}" for h, p in ln.closed)} for ln in self.links},
         )
         log(f"stats {json.dumps(stats)}")
 
 
 _LINK_COUNTERS = (
     "tx_packets", "tx_frames", "refused", "unknown_messages", "peers_refused", "unsigned_accepted",
-    "setup_signing_refused",
+    "setup_signing_refused", "closed_events",
 )
 
 

@@ -3,13 +3,17 @@
 - :func:`decode_datagram`: pymavlink's parser over exactly one datagram (a truncated frame never joins the next
   datagram), bad frames counted, never raises;
 - :func:`wait_readable`: the sockets that are readable, polled for a short budget (:data:`SPIN_S`) before
-  sleeping in ``select()``.
+  sleeping in ``select()``;
+- :func:`report_refusals` / :func:`refused_destinations`: the kernel's word that a destination's port is closed
+  (Linux ``IP_RECVERR``).
 """
 
 from __future__ import annotations
 
 import os
 import select
+import socket
+import sys
 import time
 
 from quadsil_common.mav import mavlink
@@ -30,7 +34,46 @@ SLOW_STREAK = 3
 _now = time.perf_counter  # spin deadlines: wall time, whatever clock the caller injects elsewhere
 _yield = getattr(os, "sched_yield", lambda: None)
 
-__all__ = ["FAST_S", "RECV_BYTES", "SPIN_S", "SpinGate", "decode_datagram", "reset_parser", "wait_readable"]
+# Linux reports ICMP "port unreachable" on an unconnected UDP socket only with IP_RECVERR (in.h: 11): an entry in
+# the socket's error queue naming the destination, and the socket's next send or receive fails once with
+# ECONNREFUSED (a send that fails so is not sent). On loopback the entry is there when the refused sendto returns.
+_IP_RECVERR = getattr(socket, "IP_RECVERR", 11)
+_MSG_ERRQUEUE = getattr(socket, "MSG_ERRQUEUE", 0)
+ERRQUEUE_DRAIN = 64  # error-queue entries read at most per call: bounded, whatever arrived
+
+__all__ = [
+    "FAST_S", "RECV_BYTES", "SPIN_S", "SpinGate", "decode_datagram", "refused_destinations", "report_refusals",
+    "reset_parser", "wait_readable",
+]
+
+
+def report_refusals(sock: socket.socket) -> bool:
+    """Have the kernel report datagrams of ``sock`` (an unconnected UDP socket) refused by their destination
+    (ICMP port unreachable: nobody listens there) in its error queue; False where the platform cannot."""
+    if not (sys.platform.startswith("linux") and _MSG_ERRQUEUE):
+        return False
+    try:
+        sock.setsockopt(socket.IPPROTO_IP, _IP_RECVERR, 1)
+    except OSError:
+        return False
+    return True
+
+
+def refused_destinations(sock: socket.socket) -> list | None:
+    """Empty ``sock``'s error queue (a pending entry keeps the socket readable for poll and fails its next send):
+    the destinations reported refused, oldest first; None if the queue cannot be read."""
+    if not _MSG_ERRQUEUE:
+        return None
+    out = []
+    for _ in range(ERRQUEUE_DRAIN):
+        try:
+            _data, _anc, _flags, addr = sock.recvmsg(512, 512, _MSG_ERRQUEUE)
+        except (BlockingIOError, InterruptedError):
+            break
+        except OSError:
+            return None
+        out.append(addr)
+    return out
 
 
 class SpinGate:

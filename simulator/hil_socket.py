@@ -22,7 +22,6 @@ from __future__ import annotations
 import select
 import socket
 import struct
-import sys
 import time
 from collections.abc import Callable
 from typing import NamedTuple
@@ -33,7 +32,7 @@ from quadsil_common import signing as S
 from quadsil_common.fastmav import FRAME_OVERHEAD, HEADER_LEN_V2, MAGIC_V2, crc16
 from quadsil_common.mav import mavlink, new_codec
 from quadsil_common.ports import LOCALHOST
-from quadsil_common.udp import RECV_BYTES, decode_datagram, wait_readable
+from quadsil_common.udp import RECV_BYTES, decode_datagram, refused_destinations, report_refusals, wait_readable
 from simulator.hil_stats import HilStats
 
 _ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -47,10 +46,6 @@ AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 _PEER_KINDS = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT, _MSG_ACTUATORS})  # what may register or move the peer
 _MSG_COMMAND_INT = mavlink.MAVLINK_MSG_ID_COMMAND_INT  # a forwarded MAV_CMD_INJECT_FAILURE (simulator.faults)
 MAX_COMMANDS = 64  # commands kept until the loop takes them: a flood cannot grow the list
-# Linux reports ICMP "port unreachable" on an unconnected UDP socket only with IP_RECVERR (in.h: 11), as an
-# error queue entry naming the destination. Elsewhere the lost timeout alone applies.
-_IP_RECVERR = getattr(socket, "IP_RECVERR", 11)
-_MSG_ERRQUEUE = getattr(socket, "MSG_ERRQUEUE", 0)
 
 __all__ = ["PORT_CLOSED_LOST_S", "Answer", "HilSocket", "fast_answer", "motor_cmd_from", "open_hil_socket"]
 
@@ -119,16 +114,8 @@ def open_hil_socket(port: int, host: str = LOCALHOST) -> socket.socket:
         sock.close()
         raise OSError(e.errno, f"cannot bind udp {host}:{port}: {e.strerror}") from None
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-    _report_port_errors(sock)
+    report_refusals(sock)  # elsewhere than Linux the lost timeout alone applies
     return sock
-
-
-def _report_port_errors(sock: socket.socket) -> None:
-    if sys.platform.startswith("linux") and _MSG_ERRQUEUE:
-        try:
-            sock.setsockopt(socket.IPPROTO_IP, _IP_RECVERR, 1)
-        except OSError:
-            pass
 
 
 class HilSocket:
@@ -150,7 +137,7 @@ class HilSocket:
     ):
         self.sock = sock
         sock.setblocking(False)  # waits are poll()/select() calls, so that a poll needs no mode switch
-        _report_port_errors(sock)
+        report_refusals(sock)
         self._poller = select.poll()  # for polling without taking the socket's queue lock
         self._poller.register(sock, select.POLLIN)
         self._socks = [sock]
@@ -330,16 +317,6 @@ class HilSocket:
     def _drain_port_errors(self) -> bool:
         """Empty the socket's error queue (else it stays readable for poll); True if an entry was about a
         datagram to the peer (or the queue cannot be read: then trust the error)."""
-        if not _MSG_ERRQUEUE:
-            return True
-        about_peer = False
-        for _ in range(64):
-            try:
-                _data, _anc, _flags, addr = self.sock.recvmsg(512, 512, _MSG_ERRQUEUE)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                return True
-            about_peer = about_peer or addr == self.peer
-        return about_peer
+        refused = refused_destinations(self.sock)
+        return refused is None or self.peer in refused
 

@@ -278,7 +278,7 @@ class BrokenLink:
             raise struct.error("'i' format requires -2147483648 <= number <= 2147483647")
         self.sent.append(msg.get_type())
 
-    def send_wire(self, cls, values):
+    def send_wire(self, cls, values, to=None):
         raise OverflowError("int too large")
 
 
@@ -295,7 +295,7 @@ def test_a_message_that_cannot_be_packed_is_counted_and_reported_once():
 
 
 class BuggyLink(BrokenLink):
-    def send_wire(self, cls, values):
+    def send_wire(self, cls, values, to=None):
         raise TypeError("required argument is not a float")  # what struct says of a None field
 
 

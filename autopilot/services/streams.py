@@ -39,6 +39,7 @@ from collections.abc import Callable
 import numpy as np
 
 from autopilot.estimator.source import status_fields as est_status
+from autopilot.links import STREAM
 from autopilot.mission.protocol import mission_current_message
 from autopilot.services import standard_modes
 from autopilot.services.identity import autopilot_version, heartbeat, protocol_version
@@ -203,6 +204,24 @@ class StreamScheduler:
             quiet = min(quiet, (k - 2.0 * tol) * period)
         self._quiet_until = quiet
         return out
+
+    def heartbeat_due(self, t_s: float) -> bool:
+        """:meth:`due` for HEARTBEAT alone, the other streams left where they are (a link where only the
+        heartbeat goes: every destination closed); they are due at once when :meth:`due` is asked again."""
+        hb = M.MAVLINK_MSG_ID_HEARTBEAT
+        period = self.interval_s.get(hb)
+        if period is None:
+            return False
+        x = t_s / period
+        k = self._next_k.get(hb)
+        tol = self._TOL
+        if k is None or x < k - 2:
+            self._next_k[hb] = math.ceil(x + 1.0 - tol)
+        elif x >= k - tol:
+            self._next_k[hb] = math.floor(x + tol) + 1
+        else:
+            return False
+        return True  # the heartbeat's next due time only moved later: _quiet_until stays a lower bound
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -745,20 +764,31 @@ ON_REQUEST: dict[int, Callable] = {
 }
 
 
+_HEARTBEAT_ONLY = (M.MAVLINK_MSG_ID_HEARTBEAT,)
+
+
 def queue_due(t: float, links, schedulers: dict, v, queue) -> tuple[bool, int]:
     """Build the messages due at stream time ``t`` on each link (their content is this step's) and append
-    ``(link, message, None)`` to ``queue``: one build per message and step, shared by the links; the hot
-    streams as (class, wire values). (HEARTBEAT queued, builds that failed.)"""
+    ``(link, message, links.STREAM)`` to ``queue`` (HEARTBEAT: ``None``, every destination, also the closed ones):
+    one build per message and step, shared by the links; the hot streams as (class, wire values); nothing for a
+    link whose destinations are all closed but its HEARTBEAT. (HEARTBEAT queued, builds that failed.)"""
     cache: dict[int, object] | None = None
     heartbeat, failures = False, 0
     for link in links:
-        if not link.destinations():
+        sched = schedulers[link.name]
+        if link.stream_destinations():
+            due = sched.due(t)
+        elif link.destinations():  # every destination closed (nothing listens): only the heartbeat goes
+            due = _HEARTBEAT_ONLY if sched.heartbeat_due(t) else ()
+        else:
             continue  # nobody to send to (e.g. --api-remote none and no peer yet): build nothing
-        for mid in schedulers[link.name].due(t):
+        for mid in due:
             if cache is None:
                 cache = {}
+            to = STREAM
             if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
                 heartbeat = True
+                to = None  # to every destination: to a closed one, the probe that finds a listener there
             if mid not in cache:
                 try:
                     w = WIRE.get(mid)
@@ -769,7 +799,7 @@ def queue_due(t: float, links, schedulers: dict, v, queue) -> tuple[bool, int]:
                     print(f"autopilot: building message {mid} failed:\n{traceback.format_exc()}", file=sys.stderr)
             msg = cache[mid]
             if msg is not None and (type(msg) is not tuple or msg[1] is not None):
-                queue.append((link, msg, None))
+                queue.append((link, msg, to))
     return heartbeat, failures
 
 
