@@ -64,7 +64,7 @@ from gcs_scripts.gcs_client import (
 from quadsil_common.cli_logging import add_verbosity, setup_logging
 from quadsil_common.geo import Origin
 from quadsil_common.mav import mavlink
-from quadsil_common.metrics import TrackingMetrics, euler_from_quaternion, tracking_metrics, wrap_pi
+from quadsil_common.metrics import TrackingMetrics, euler_of_quaternion, tracking_metrics, wrap_pi
 
 M = mavlink
 log = logging.getLogger("gcs_scripts.fly_rectangle")  # not __name__: "__main__" when run with -m
@@ -121,7 +121,7 @@ class FlightRecord:
         elif mtype == "ATTITUDE":
             self.attitude.append((msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw))
         elif mtype == "ATTITUDE_TARGET":
-            self.attitude_target.append((msg.time_boot_ms, *euler_from_quaternion(msg.q)[0].tolist()))
+            self.attitude_target.append((msg.time_boot_ms, *euler_of_quaternion(*msg.q)))
         elif mtype == "SYS_STATUS":
             if msg.voltage_battery != 65535 and msg.current_battery >= 0:
                 self.power.append((self.last_ms, msg.voltage_battery * 1e-3 * msg.current_battery * 1e-2))

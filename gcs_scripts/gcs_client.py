@@ -48,6 +48,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
+from quadsil_common.fastmav import MessageLayout, decode_frame
 from quadsil_common.mav import mavlink, mavutil
 from quadsil_common.mavframes import crc_extras, field_offsets, payload_u32, source_system
 from quadsil_common.mavframes import frames as mav_frames
@@ -74,6 +75,17 @@ PX4_MODES = {
     "LAND": (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_LAND),
     "TAKEOFF": (mavutil.PX4_CUSTOM_MAIN_MODE_AUTO, mavutil.PX4_CUSTOM_SUB_MODE_AUTO_TAKEOFF),
 }
+
+
+_NO_LAYOUT = object()  # GcsClient._layouts: not looked at yet
+
+
+def _layout(cls) -> MessageLayout | None:
+    """decode_frame's layout of a message class; None for a type it does not build (char fields: pymavlink's)."""
+    try:
+        return MessageLayout(cls)
+    except ValueError:
+        return None
 
 
 def px4_custom_mode(main: int, sub: int) -> int:
@@ -195,6 +207,7 @@ class GcsClient:
         self._ready: collections.deque = collections.deque()
         self._decode: frozenset[str] | None = None
         self._decode_ids: frozenset[int] | None = None
+        self._layouts: dict[int, MessageLayout | None] = {}  # decode_frame's, per message id (None: pymavlink's)
 
     # --- life cycle -------------------------------------------------------------------------------------
 
@@ -363,12 +376,20 @@ class GcsClient:
                 else:
                     self._unwanted(m)
             return
+        mav = self.conn.mav
+        fast = mav.signing.secret_key is None and mav.signing.allow_unsigned_callback is None
         for start, end, msgid in frames:
             raw = data[start:end]
             self._log(raw)
             if wanted is None or msgid in wanted:
+                lay = None
+                if fast and data[start] == 0xFD and not data[start + 2]:  # MAVLink 2, no incompat flag (unsigned)
+                    lay = self._layouts.get(msgid, _NO_LAYOUT)
+                if lay is _NO_LAYOUT:
+                    lay = self._layouts[msgid] = _layout(self._dialect.mavlink_map[msgid])
                 try:
-                    m = self.conn.mav.decode(bytearray(raw))
+                    # CRC checked by mav_frames, unsigned, no signing set up: what pymavlink's decode would build
+                    m = decode_frame(lay, raw) if lay is not None else mav.decode(bytearray(raw))
                 except Exception:  # noqa: BLE001 - e.g. a signature pymavlink refuses: a bad frame, never a crash
                     self.bad_packets += 1
                     continue

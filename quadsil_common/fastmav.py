@@ -12,12 +12,14 @@ module does the same work with precompiled structs:
   module the header and CRC), byte-identical to ``msg.pack(codec)``, ~1.5 µs less a message;
 - :class:`LazyFrame` holds a frame whose CRC was checked elsewhere (the autopilot's jitted ``autopilot.hil_wire``)
   and builds the ordinary pymavlink message object (same class, fields, header, ``get_*`` methods) only when
-  asked, through its type's :class:`MessageLayout`.
+  asked, through its type's :class:`MessageLayout`; :func:`decode_frame` builds it at once (a GCS script's
+  wanted messages, their CRC checked by :mod:`quadsil_common.mavframes`).
 """
 
 from __future__ import annotations
 
 import struct
+import sys
 
 from quadsil_common.mav import mavlink
 from quadsil_common.signing import IFLAG_SIGNED
@@ -111,12 +113,13 @@ def pack_message(msg, codec, signer=None) -> bytes:
 class MessageLayout:
     """How to turn one message type's unpacked wire-order tuple into a pymavlink message object."""
 
-    __slots__ = ("msgid", "size", "unpack", "message")
+    __slots__ = ("msgid", "size", "unpack", "message", "header")
 
     def __init__(self, cls):
         if any(t == "char" for t in cls.fieldtypes):
             raise ValueError(f"{cls.msgname}: char fields are not supported by MessageLayout")
         self.msgid = cls.id
+        self.header = sys.modules[cls.__module__].MAVLink_header  # the message's own dialect's header class
         self.size = cls.unpacker.size
         self.unpack = cls.unpacker.unpack
         # As pymavlink's decode: ``lengths`` per wire-order field, ``orders[i]`` = the wire field of
@@ -168,10 +171,22 @@ def _build(lay: MessageLayout, frame: bytes):
     elif plen > lay.size:
         payload = payload[: lay.size]  # extension fields we do not know (pymavlink does the same)
     m = lay.message(payload)
-    m._header = mavlink.MAVLink_header(lay.msgid, incompat, compat, plen, seq, sysid, compid)
+    m._header = lay.header(lay.msgid, incompat, compat, plen, seq, sysid, compid)
     m._msgbuf = frame
     m._crc = frame[HEADER_LEN_V2 + plen] | (frame[HEADER_LEN_V2 + plen + 1] << 8)
     return m
 
 
-__all__ = ["FramePacker", "LazyFrame", "MessageLayout", "crc16", "pack_message"]
+def decode_frame(lay: MessageLayout, frame: bytes):
+    """What pymavlink's ``MAVLink.decode(bytearray(frame))`` returns for ``frame``, an unsigned MAVLink 2 frame of
+    ``lay``'s type whose CRC was checked (:func:`quadsil_common.mavframes.frames`) by a parser without signing
+    set up: the same class, fields, header, ``_msgbuf`` (a bytearray), ``_payload`` and ``_crc``, at ~1/5 of
+    the cost (no second CRC, no signing checks, the payload unpacked by straight-line code)."""
+    m = _build(lay, frame)
+    m._msgbuf = buf = bytearray(frame)
+    m._payload = buf[6:-2]  # as pymavlink slices it (msgbuf[6 : -(2 + signature_len)])
+    m._signed = False
+    return m
+
+
+__all__ = ["FramePacker", "LazyFrame", "MessageLayout", "crc16", "decode_frame", "pack_message"]

@@ -1,9 +1,10 @@
 """Tracking metrics, computed the same way for offline runs, SIL flights and recordings.
 
-Also the two angle helpers every GCS and lab consumer shares: :func:`wrap_pi` and :func:`euler_from_quaternion`
-(the autopilot keeps its own jitted ones).
+Also the angle helpers every GCS and lab consumer shares: :func:`wrap_pi`, :func:`euler_from_quaternion` and its
+one-quaternion form :func:`euler_of_quaternion` (the autopilot keeps its own jitted ones).
 """
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -38,6 +39,17 @@ def euler_from_quaternion(q_wxyz) -> np.ndarray:
     theta = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
     psi = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     return np.stack([phi, theta, psi], axis=1)
+
+
+def euler_of_quaternion(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`euler_from_quaternion` of one quaternion, in plain floats: a GCS script converts one per message,
+    where numpy's per-call overhead is ~30× the arithmetic."""
+    s = 2.0 * (w * y - z * x)
+    return (
+        math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
+        math.asin(-1.0 if s < -1.0 else 1.0 if s > 1.0 else s),
+        math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
+    )
 
 
 def tracking_metrics(p_ned_m, p_d_ned_m, euler_rad, euler_d_rad, torque_nm=None, power_w=None, dt_s=None):

@@ -10,6 +10,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from autopilot.mission.files import rectangle_mission
 from gcs_scripts import fly_rectangle
@@ -359,3 +361,25 @@ def test_fly_cli_reports_a_taken_port(capsys):
         port = taken.getsockname()[1]
         assert fly_rectangle.main(["--connect", f"udpin:127.0.0.1:{port}"]) == 1
     assert f"cannot open udpin:127.0.0.1:{port}: Address already in use" in capsys.readouterr().err
+
+
+@settings(max_examples=300, deadline=None)
+@given(q=st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4).filter(lambda v: sum(c * c for c in v) > 1e-6),
+       lock=st.booleans())
+def test_one_quaternion_euler_equals_the_vectorized_one(q, lock):
+    """FlightRecord converts each ATTITUDE_TARGET with euler_of_quaternion (floats); the oracle is the vectorized
+    euler_from_quaternion the metrics and reports use, on any unit quaternion, also at gimbal lock (θ = ±90°,
+    where rounding puts |2(wy − zx)| above 1 and both clip)."""
+    from quadsil_common.metrics import euler_of_quaternion
+
+    n = math.sqrt(sum(c * c for c in q))
+    w, x, y, z = (c / n for c in q)
+    if lock:  # roll φ, pitch ±90°, yaw ψ (ZYX): 2(wy − zx) = ±1 up to rounding
+        hr, hp, hy = math.atan2(x, w) / 2, math.copysign(math.pi / 4, y), math.atan2(z, y) / 2
+        cr, sr, cp, sp, cy, sy = math.cos(hr), math.sin(hr), math.cos(hp), math.sin(hp), math.cos(hy), math.sin(hy)
+        w, x = cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy
+        y, z = cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy
+        assert abs(abs(2 * (w * y - z * x)) - 1) < 1e-12
+    want = euler_from_quaternion([w, x, y, z])[0]
+    got = euler_of_quaternion(w, x, y, z)
+    assert np.allclose(got, want, rtol=0, atol=1e-12) and all(type(v) is float for v in got)

@@ -7,10 +7,12 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from autopilot.hil_link import HIL_FROM_SIMULATOR, HilLink
 from quadsil_common.fastmav import LazyFrame, MessageLayout, pack_message
-from quadsil_common.mav import mavlink, new_codec
+from quadsil_common.mav import mavlink, mavutil, new_codec
 from quadsil_common.udp import decode_datagram
 from simulator.hil import Answer, fast_answer
 
@@ -225,3 +227,31 @@ def test_hil_link_takes_the_scanned_set_as_pymavlink_would():
     finally:
         link.close()
         sim.close()
+
+
+_DECODABLE = sorted(
+    (cls for cls in mavutil.mavlink.mavlink_map.values() if "char" not in cls.fieldtypes), key=lambda c: c.id
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.data())
+def test_decode_frame_builds_what_pymavlink_decodes(data):
+    """decode_frame (a GCS script's wanted messages, CRC checked by mavframes) against pymavlink's MAVLink.decode,
+    the reference: for any char-free message type of the dialect the script's connection decodes with
+    (pymavlink's current one), any payload bytes (NaNs, infinities, any integers) and any MAVLink 2 truncation of
+    trailing zeros or unknown extension bytes, the same class, fields, header, msgbuf, _payload and CRC."""
+    from quadsil_common.fastmav import crc16, decode_frame
+
+    cls = data.draw(st.sampled_from(_DECODABLE))
+    size = cls.unpacker.size
+    payload = data.draw(st.binary(min_size=1, max_size=size + 4))  # shorter: truncated; longer: unknown extensions
+    head = bytes((0xFD, len(payload), 0, 0, data.draw(st.integers(0, 255)), data.draw(st.integers(1, 255)),
+                  data.draw(st.integers(0, 255)), cls.id & 0xFF, (cls.id >> 8) & 0xFF, cls.id >> 16))
+    frame = head + payload
+    frame += crc16(frame[1:] + bytes((cls.crc_extra,))).to_bytes(2, "little")
+    ref = mavutil.mavlink.MAVLink(None).decode(bytearray(frame))
+    got = decode_frame(MessageLayout(cls), frame)
+    assert _same(got, ref)
+    assert type(got.get_msgbuf()) is bytearray and got._payload == ref._payload and got.get_crc() == ref.get_crc()
+    assert vars(got.get_header()) == vars(ref.get_header()) and got.get_signed() is ref.get_signed() is False
