@@ -29,8 +29,11 @@ Protocol choices (the vehicle's side of each is in docs/mavlink.md, section name
   located and CRC-checked (:mod:`quadsil_common.mavframes`): counted in ``received`` and written to the .tlog byte
   for byte, as decoded ones are. ``fly`` decodes ~25 000 of a demo flight's ~54 000 messages: its main thread went
   from 4.7-5.7 to 3.6-4.8 CPU s per flight (measured per thread; a located frame costs ~1 µs, pymavlink's parse +
-  decode + bookkeeping most of the ~90 µs a message the script spent before). Over UDP each datagram is parsed on
-  its own (no frame spans two datagrams).
+  decode + bookkeeping most of the ~90 µs a message the script spent before). A wanted message of an unsigned
+  MAVLink 2 frame, its CRC checked there, is built by :func:`quadsil_common.fastmav.decode_frame` (the object
+  pymavlink's decode makes, without its second CRC and signing checks; with signing set up on the connection,
+  pymavlink decodes): the main thread went from 3.1-3.6 to 2.1-2.8 CPU s a demo flight (3 interleaved pairs).
+  Over UDP each datagram is parsed on its own (no frame spans two datagrams).
 - The vehicle is *lost* when no HEARTBEAT from the target arrived for ``lost_after_s`` (wall clock):
   :class:`VehicleLost` is raised from :meth:`recv`, so every wait in a script ends with a reason.
 """

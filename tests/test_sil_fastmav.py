@@ -5,6 +5,7 @@ to pymavlink."""
 from __future__ import annotations
 
 import math
+import sys
 
 import pytest
 from hypothesis import given, settings
@@ -250,7 +251,7 @@ def test_decode_frame_builds_what_pymavlink_decodes(data):
                   data.draw(st.integers(0, 255)), cls.id & 0xFF, (cls.id >> 8) & 0xFF, cls.id >> 16))
     frame = head + payload
     frame += crc16(frame[1:] + bytes((cls.crc_extra,))).to_bytes(2, "little")
-    ref = mavutil.mavlink.MAVLink(None).decode(bytearray(frame))
+    ref = sys.modules[cls.__module__].MAVLink(None).decode(bytearray(frame))  # the class's own dialect's decoder
     got = decode_frame(MessageLayout(cls), frame)
     assert _same(got, ref)
     assert type(got.get_msgbuf()) is bytearray and got._payload == ref._payload and got.get_crc() == ref.get_crc()
