@@ -57,6 +57,11 @@ log = logging.getLogger("gcs_scripts.telemetry")  # not __name__: "__main__" whe
 ALL_KEYS = f"{KEY_PREFIX}/**"
 ALIVE_KEYS = f"{KEY_PREFIX}/*/alive/*"  # quadsil/<sysid>/alive/<process>
 META_FILE = "meta.json"
+# After each batch the recorder's writer pauses this long (wall) before it looks at its queue again: one wake-up and
+# one hand-over of the GIL per batch instead of per sample, as the publishers' worker (WORKER_BATCH_S in
+# quadsil_common.telemetry). At ~2 000 samples a wall second (a demo flight) a batch holds ~20.
+WRITER_BATCH_S = 0.01
+ROUTES_KEPT = 1024  # keys whose file, count key and safety the writer remembers
 ALIVE_FILE = "alive.jsonl"
 FORMATS = ("mcap", "jsonl")  # recording formats (docs/telemetry.md, "Recording formats")
 LAYOUTS = {
@@ -184,6 +189,7 @@ class Recorder:
         self._counts: dict[str, int] = defaultdict(int)
         self._problems: dict[str, int] = {"refused": 0, "dropped": 0, "write_errors": 0, "unrecovered": 0}
         self._gaps = SequenceTracker()
+        self._routes: dict[tuple[str, str], tuple[str, str, str, str]] = {}  # _route's, per (kind, key)
         self._said: set[str] = set()
         self._lock = threading.Lock()
         self._subs: list[Any] = []
@@ -322,38 +328,58 @@ class Recorder:
         return f
 
     def _write_loop(self) -> None:
+        """Write what is queued, a batch at a time: everything queued when the writer looks, then a pause of
+        WRITER_BATCH_S, so that the Zenoh callbacks' puts do not wake it (and hand it the GIL) once a sample."""
         dirty: set[TextIO] = set()
+        q = self._queue
         while True:
             try:
-                what, item = self._queue.get(timeout=0.2)
+                batch = [q.get(timeout=0.2)]
             except queue.Empty:
                 self._flush(dirty)
                 continue
-            if what == "stop":
-                self._flush(dirty)
-                return
-            try:
-                f = self._write_one(what, item)
-            except Exception as e:  # noqa: BLE001 — the recorder keeps recording; the error is counted and said
-                self._count_problem("write_errors", f"cannot write a sample: {type(e).__name__}: {e}")
-                continue
-            if f is not None:
-                dirty.add(f)
-            if self._queue.empty():
-                self._flush(dirty)
+            while True:
+                try:
+                    batch.append(q.get_nowait())
+                except queue.Empty:
+                    break
+            for what, item in batch:
+                if what == "stop":
+                    self._flush(dirty)
+                    return
+                try:
+                    f = self._write_one(what, item)
+                except Exception as e:  # noqa: BLE001 — the recorder keeps recording; the error is counted and said
+                    self._count_problem("write_errors", f"cannot write a sample: {type(e).__name__}: {e}")
+                    continue
+                if f is not None:
+                    dirty.add(f)
+            self._flush(dirty)
+            time.sleep(WRITER_BATCH_S)
+
+    def _route(self, what: str, key: str) -> tuple[str, str, str, str]:
+        """(sysid, file name, count key, why refused or "") of a sample's key; the last ROUTES_KEPT remembered."""
+        route = self._routes.get((what, key))
+        if route is None:
+            sysid, topic = split_key(key)
+            if what == "a":  # liveliness: quadsil/<sysid>/alive/<process> appearing (put) or vanishing (delete)
+                name, count_key, topic = ALIVE_FILE, f"{sysid}/alive", "alive"
+            else:
+                name, count_key = topic_file(topic), f"{sysid}/{topic}"
+            route = (sysid, name, count_key, unsafe_key_part(sysid) or unsafe_topic(topic))
+            if len(self._routes) >= ROUTES_KEPT:  # hostile keys by the thousand: bounded, the oldest go
+                del self._routes[next(iter(self._routes))]
+            self._routes[(what, key)] = route
+        return route
 
     def _write_one(self, what: str, item) -> TextIO | None:
         """Write one queued sample; returns its file, or None when its key is refused."""
         rx_s, key, kind, payload, encoding = item
-        if what == "a":  # liveliness: quadsil/<sysid>/alive/<process> appearing (put) or vanishing (delete)
-            sysid, _ = split_key(key)
-            name, count_key = ALIVE_FILE, f"{sysid}/alive"
+        sysid, name, count_key, why = self._route(what, key)
+        if what == "a":
             line = sample_line(rx_s, key, kind, b"", "")
         else:
-            sysid, topic = split_key(key)
-            name, count_key = topic_file(topic), f"{sysid}/{topic}"
             line = sample_line(rx_s, key, kind, payload, encoding)
-        why = unsafe_key_part(sysid) or unsafe_topic(topic if what != "a" else "alive")
         if why:
             self._count_problem("refused", f"key {key[:80]!r} refused: {why}")
             return None

@@ -220,3 +220,28 @@ def test_mcap_a_restarted_recorder_starts_the_next_file_and_both_are_read(tmp_pa
 def test_mcap_an_unknown_format_is_refused():
     with pytest.raises(ValueError, match="format must be one of mcap, jsonl"):
         Recorder("unused", session=_Session(), format="csv")
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.lists(st.tuples(st.sampled_from("sa"), _key), min_size=1, max_size=60))
+def test_the_writers_remembered_routes_are_what_the_key_says_and_stay_bounded(tmp_path_factory, keyed):
+    """The writer remembers each key's file, count key and verdict (Recorder._route). Oracle: the same computed
+    afresh from the key (split_key, topic_file, unsafe_key_part, unsafe_topic), for any key, asked in any order
+    and again, with a memory of 8 keys (the bound applies: the oldest go, the answers stay right)."""
+    from gcs_scripts import telemetry as T
+
+    rec = Recorder(tmp_path_factory.mktemp("r") / "rec", session=_Session())
+    old = T.ROUTES_KEPT
+    T.ROUTES_KEPT = 8
+    try:
+        for what, key in keyed + keyed[::-1]:
+            sysid, topic = T.split_key(key)
+            if what == "a":
+                want = (sysid, T.ALIVE_FILE, f"{sysid}/alive", T.unsafe_key_part(sysid) or T.unsafe_topic("alive"))
+            else:
+                want = (sysid, T.topic_file(topic), f"{sysid}/{topic}",
+                        T.unsafe_key_part(sysid) or T.unsafe_topic(topic))
+            assert rec._route(what, key) == want
+            assert len(rec._routes) <= 8
+    finally:
+        T.ROUTES_KEPT = old
