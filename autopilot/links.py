@@ -21,9 +21,8 @@ Such a destination is *closed* (:attr:`UdpLink.closed`): the streams are neither
 scheduler asks :meth:`UdpLink.stream_destinations`), everything else still goes there — HEARTBEAT (1 Hz of
 simulated time and of wall time), STATUSTEXT, events — and the first of those not refused, or a frame from that
 address, opens it again. A GCS that starts listening on QGC's 14550 or MAVSDK's 14540 after the vehicle gets its
-heartbeat and then its streams within one simulated second; before that it heard nothing anyway. At 250 Hz and
-40× real time the onboard streams are ~290 frames a simulated second: most of the vehicle's outbound work when
-nothing listens on 14540.
+heartbeat and then its streams within one simulated second; before that it heard nothing anyway. The onboard
+streams are ~280 frames a simulated second: most of the vehicle's outbound work when nothing listens on 14540.
 
 Datagrams are parsed one at a time (:func:`quadsil_common.udp.decode_datagram`); a datagram that does not decode
 is counted (:attr:`UdpLink.bad_packets`) and ignored. Socket errors (e.g. ECONNREFUSED from a remote nobody
@@ -166,14 +165,14 @@ class UdpLink:
     def receive(self, max_datagrams: int = 256) -> list[tuple[object, Addr]]:
         """Every decodable message waiting on the socket, with its source address."""
         out = []
-        for k in range(max_datagrams):
+        for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(RECV_BYTES)
             except BlockingIOError:
-                if k == 0 and self.reports_refusals:
-                    self._refusals()  # woken by an error-queue entry alone: read it, else poll stays ready
                 break
             except ConnectionRefusedError:  # an earlier datagram refused by its destination: not our input
+                # Read the error queue now, else poll() keeps reporting the socket ready. Every call that takes
+                # the pending error (this one, a sendto in _sendto) reads the queue, so none is left behind.
                 self._refusals()
                 continue
             except OSError as e:  # EHOSTUNREACH etc. from an earlier sendto: not our input
@@ -285,32 +284,23 @@ class UdpLink:
         """Send to one address (a reply: at once), to every destination of the link (``to`` None: remotes and
         learned peers) or, a stream frame (``to`` :data:`STREAM`), to those that listen; batched with
         ``batch_s``."""
-        if to is None:
-            dests = self.destinations()
-        elif to is STREAM:
-            dests = self.stream_destinations()
-        else:
-            buf = self.pack(msg)
-            self.flush_batches()  # what was batched (for ``to`` too) goes first: the order per destination holds
-            self._sendto(buf, to, 1)
-            return
-        buf = self.pack(msg)
-        for addr in dests:
-            self._queue(buf, addr)
+        self._send_frame(self.pack(msg), to)
 
     def send_wire(self, cls, values: tuple, to=None) -> None:
         """Send message class ``cls`` from its field values in wire order (arrays flattened), to ``to`` as
-        :meth:`send`: packed straight into the frame,
-        the bytes ``cls(...).pack(codec)`` would make (signed when the link is)."""
+        :meth:`send`: packed straight into the frame, the bytes ``cls(...).pack(codec)`` would make (signed when
+        the link is)."""
         p = self._packers.get(cls.id)
         if p is None:
             p = self._packers[cls.id] = FramePacker(cls, self.codec, signer=self.signer)
-        buf = p.pack(*values)  # counts codec.seq, as pack() does
+        self._send_frame(p.pack(*values), to)  # counts codec.seq, as pack() does
+
+    def _send_frame(self, buf: bytes, to) -> None:
         if to is None or to is STREAM:
             for addr in self.destinations() if to is None else self.stream_destinations():
                 self._queue(buf, addr)
         else:
-            self.flush_batches()
+            self.flush_batches()  # what was batched (for ``to`` too) goes first: the order per destination holds
             self._sendto(buf, to, 1)
 
     def _queue(self, buf: bytes, addr: Addr) -> None:

@@ -80,17 +80,6 @@ PX4_MODES = {
 }
 
 
-_NO_LAYOUT = object()  # GcsClient._layouts: not looked at yet
-
-
-def _layout(cls) -> MessageLayout | None:
-    """decode_frame's layout of a message class; None for a type it does not build (char fields: pymavlink's)."""
-    try:
-        return MessageLayout(cls)
-    except ValueError:
-        return None
-
-
 def px4_custom_mode(main: int, sub: int) -> int:
     """The 32-bit HEARTBEAT.custom_mode of a PX4 (main, sub) mode."""
     return (int(sub) << 24) | (int(main) << 16)
@@ -385,11 +374,8 @@ class GcsClient:
             raw = data[start:end]
             self._log(raw)
             if wanted is None or msgid in wanted:
-                lay = None
-                if fast and data[start] == 0xFD and not data[start + 2]:  # MAVLink 2, no incompat flag (unsigned)
-                    lay = self._layouts.get(msgid, _NO_LAYOUT)
-                if lay is _NO_LAYOUT:
-                    lay = self._layouts[msgid] = _layout(self._dialect.mavlink_map[msgid])
+                # MAVLink 2 with no incompat flag (unsigned)
+                lay = self._layout(msgid) if fast and data[start] == 0xFD and not data[start + 2] else None
                 try:
                     # CRC checked by mav_frames, unsigned, no signing set up: what pymavlink's decode would build
                     m = decode_frame(lay, raw) if lay is not None else mav.decode(bytearray(raw))
@@ -402,6 +388,20 @@ class GcsClient:
             offset = self._boot_ms_at.get(msgid)
             if offset is not None and self.target_system and source_system(data, start) == self.target_system:
                 self._passed(payload_u32(data, start, offset))
+
+    def _layout(self, msgid: int) -> MessageLayout | None:
+        """decode_frame's layout of a message id, made once; None for a type it does not build (char fields:
+        pymavlink decodes those)."""
+        try:
+            return self._layouts[msgid]
+        except KeyError:
+            pass
+        try:
+            lay = MessageLayout(self._dialect.mavlink_map[msgid])
+        except ValueError:
+            lay = None
+        self._layouts[msgid] = lay
+        return lay
 
     def _passed(self, boot_ms: int) -> None:
         """An undecoded message of the target carried ``boot_ms``: the vehicle's clock as if it had been decoded

@@ -47,6 +47,7 @@ from quadsil_common.geo import ned_to_geodetic
 from quadsil_common.mav import mavlink
 
 M = mavlink
+_HEARTBEAT = M.MAVLINK_MSG_ID_HEARTBEAT
 UINT16_MAX = 65535
 INT16_MAX = 32767
 
@@ -188,11 +189,24 @@ class StreamScheduler:
             self._last_t = t_s
             return []
         self._last_t = t_s
+        out, self._quiet_until = self._step(self.interval_s.items(), t_s)
+        return out
+
+    def heartbeat_due(self, t_s: float) -> bool:
+        """:meth:`due` for HEARTBEAT alone, the other streams left where they are (a link where only the
+        heartbeat goes: every destination closed); they are due at once when :meth:`due` is asked again. The
+        heartbeat's next due time only moves later, so ``_quiet_until`` stays a lower bound."""
+        period = self.interval_s.get(_HEARTBEAT)
+        return period is not None and bool(self._step(((_HEARTBEAT, period),), t_s)[0])
+
+    def _step(self, streams, t_s: float) -> tuple[list[int], float]:
+        """The ``(id, period)`` of ``streams`` due at ``t_s``, each moved to its next grid point, and the
+        earliest next due time among them."""
         out = []
         quiet = math.inf
         tol = self._TOL
         next_k = self._next_k
-        for mid, period in self.interval_s.items():
+        for mid, period in streams:
             x = t_s / period  # stream time in periods
             k = next_k.get(mid)
             if k is None or x < k - 2:  # new, re-armed, or time went back: now, then a full period or more
@@ -202,26 +216,7 @@ class StreamScheduler:
                 out.append(mid)
                 k = next_k[mid] = math.floor(x + tol) + 1
             quiet = min(quiet, (k - 2.0 * tol) * period)
-        self._quiet_until = quiet
-        return out
-
-    def heartbeat_due(self, t_s: float) -> bool:
-        """:meth:`due` for HEARTBEAT alone, the other streams left where they are (a link where only the
-        heartbeat goes: every destination closed); they are due at once when :meth:`due` is asked again."""
-        hb = M.MAVLINK_MSG_ID_HEARTBEAT
-        period = self.interval_s.get(hb)
-        if period is None:
-            return False
-        x = t_s / period
-        k = self._next_k.get(hb)
-        tol = self._TOL
-        if k is None or x < k - 2:
-            self._next_k[hb] = math.ceil(x + 1.0 - tol)
-        elif x >= k - tol:
-            self._next_k[hb] = math.floor(x + tol) + 1
-        else:
-            return False
-        return True  # the heartbeat's next due time only moved later: _quiet_until stays a lower bound
+        return out, quiet
 
 
 # ------------------------------------------------------------------------------------------------------------
@@ -764,7 +759,7 @@ ON_REQUEST: dict[int, Callable] = {
 }
 
 
-_HEARTBEAT_ONLY = (M.MAVLINK_MSG_ID_HEARTBEAT,)
+_HEARTBEAT_ONLY = (_HEARTBEAT,)
 
 
 def queue_due(t: float, links, schedulers: dict, v, queue) -> tuple[bool, int]:
@@ -786,7 +781,7 @@ def queue_due(t: float, links, schedulers: dict, v, queue) -> tuple[bool, int]:
             if cache is None:
                 cache = {}
             to = STREAM
-            if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            if mid == _HEARTBEAT:
                 heartbeat = True
                 to = None  # to every destination: to a closed one, the probe that finds a listener there
             if mid not in cache:
